@@ -1,0 +1,104 @@
+/*
+ * coneslam tunables: one struct, documented defaults and units, and a table that describes every
+ * field (name, unit, default, allowed range) so a config-file reader can map keys onto it and report
+ * an out-of-range value by name without knowing the fields itself.
+ *
+ * Contract: pure data. cs_params_default() fills the defaults, cs_params_check() validates a struct
+ * against the table. Parameters are read at start-up only; the core copies them at cs_slam_init().
+ */
+#ifndef CONESLAM_CS_PARAMS_H
+#define CONESLAM_CS_PARAMS_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "coneslam/cs_types.h"
+
+typedef struct {
+    /* --- vehicle geometry (defaults: an ADS-DV-like car) --- */
+    double wheelbase_m;              /* rear axle to front axle */
+    double wheel_radius_m;           /* rolling radius: wheel rad/s * this = m/s */
+    double track_width_m;            /* left to right wheel centre */
+
+    /* --- odometry plausibility --- */
+    double odom_max_speed_mps;       /* a wheel faster than this is rejected as absurd */
+    double odom_max_steer_rad;       /* a road-wheel angle beyond this is rejected */
+
+    /* --- motion noise: sigmas that grow with distance travelled and with turning --- */
+    double noise_along_per_m;        /* sigma along track per metre driven (m/m) */
+    double noise_cross_per_m;        /* sigma across track per metre driven (m/m) */
+    double noise_yaw_per_m;          /* sigma heading per metre driven (rad/m) */
+    double noise_yaw_per_rad;        /* sigma heading per radian turned (rad/rad) */
+    double noise_floor_m;            /* sigma added to each position axis every prediction (m) */
+    double noise_floor_rad;          /* sigma added to heading every prediction (rad) */
+    double steer_sigma_rad;          /* steering measurement sigma, weights kinematic yaw rate */
+    double yaw_rate_sigma_radps;     /* gyro sigma, weights a measured yaw rate when present */
+
+    /* --- sensor sync --- */
+    int64_t sync_max_extrapolation_us; /* frame stamp may lead the newest odometry by at most this */
+
+    /* --- perception model --- */
+    double obs_sigma_range_m;        /* range sigma of a detection (thesis: 0.1 m) */
+    double obs_sigma_bearing_rad;    /* bearing sigma of a detection (thesis: 0.1 rad) */
+    double obs_min_range_m;          /* closer detections are rejected (bearing is singular at 0) */
+    double obs_max_range_m;          /* farther detections are rejected; also the visibility range */
+    double obs_fov_rad;              /* full horizontal field of view, for the life-cycle's visibility */
+
+    /* --- data association --- */
+    double assoc_gate_chi2;          /* Mahalanobis^2 under which an observation updates a landmark */
+    double new_landmark_chi2;        /* Mahalanobis^2 over which (to every landmark) it creates one */
+    double assoc_search_radius_m;    /* Euclidean radius in which candidates are looked for */
+    double grid_cell_m;              /* spatial hash cell edge */
+
+    /* --- landmark life-cycle --- */
+    uint32_t lm_confirm_obs;         /* observations after which a tentative landmark is confirmed */
+    uint32_t lm_tentative_max_misses;/* a tentative landmark missed this often while visible is removed */
+    uint32_t lm_confirmed_max_misses;/* a confirmed one missed this often in a row while visible is removed */
+    double lm_visible_margin;        /* visibility uses this fraction of max range and of the FOV */
+
+    /* --- FastSLAM 2.0 --- */
+    uint32_t n_particles;            /* <= CS_MAX_PARTICLES */
+    double resample_neff_ratio;      /* resample when N_eff < ratio * n_particles */
+    double new_landmark_log_weight;  /* log-likelihood credited to an observation that founds a landmark */
+
+    /* --- EKF SLAM --- */
+    uint32_t ekf_max_landmarks;      /* <= CS_EKF_MAX_LANDMARKS */
+
+    /* --- map-update message --- */
+    double map_update_threshold_m;   /* a landmark is reported UPDATED once it moved more than this */
+} cs_params_t;
+
+typedef enum {
+    CS_PARAM_DOUBLE = 0,
+    CS_PARAM_U32 = 1,
+    CS_PARAM_I64 = 2
+} cs_param_type_t;
+
+typedef struct {
+    const char *name;       /* the field's name; also the config-file key */
+    const char *unit;       /* "m", "rad", "1", ... */
+    const char *doc;        /* one line */
+    cs_param_type_t type;
+    size_t offset;          /* offsetof(cs_params_t, field) */
+    double def;
+    double min;             /* inclusive */
+    double max;             /* inclusive */
+} cs_param_info_t;
+
+/* The table of every field, in declaration order. *count receives its length. */
+const cs_param_info_t *cs_params_table(uint32_t *count);
+const cs_param_info_t *cs_params_find(const char *name);
+
+void cs_params_default(cs_params_t *params);
+
+/* Reads/writes one field as a double through its table entry. */
+double cs_params_get(const cs_params_t *params, const cs_param_info_t *info);
+void cs_params_set(cs_params_t *params, const cs_param_info_t *info, double value);
+
+/* Checks every field against its range and the cross-field rules (e.g. new_landmark_chi2 >=
+ * assoc_gate_chi2). On failure returns CS_E_PARAM and, when bad is not NULL, the first bad entry
+ * (NULL for a cross-field rule, which msg then explains). msg may be NULL. */
+CS_NODISCARD cs_status_t cs_params_check(const cs_params_t *params, const cs_param_info_t **bad, char *msg,
+                                         size_t msg_len);
+
+#endif

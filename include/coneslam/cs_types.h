@@ -1,0 +1,144 @@
+/*
+ * coneslam public types: status codes, poses, odometry samples, cone observations, landmarks.
+ *
+ * Contract: plain data, no functions with state. SI units, names carry them. Time is int64
+ * microseconds on whatever clock the caller's inputs use (the core never reads a clock).
+ */
+#ifndef CONESLAM_CS_TYPES_H
+#define CONESLAM_CS_TYPES_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "coneslam/cs_config.h"
+
+#if defined(__GNUC__)
+#define CS_NODISCARD __attribute__((warn_unused_result))
+#else
+#define CS_NODISCARD
+#endif
+
+typedef int64_t cs_time_us_t;
+
+/* 0 is success; every failure is a distinct negative reason. */
+typedef enum {
+    CS_OK = 0,
+    CS_E_ARG = -1,          /* a null pointer or an argument outside its documented range */
+    CS_E_PARAM = -2,        /* a cs_params_t field outside its range (cs_params_check names it) */
+    CS_E_STATE = -3,        /* call not valid in this state (e.g. not initialised) */
+    CS_E_STALE = -4,        /* input older than what was already processed: rejected, counted */
+    CS_E_FUTURE = -5,       /* perception stamp too far ahead of the newest odometry: rejected, counted */
+    CS_E_NO_ODOM = -6,      /* perception frame before any odometry: rejected, counted */
+    CS_E_INPUT = -7,        /* non-finite or absurd input value: rejected, counted */
+    CS_E_NUMERIC = -8,      /* a factorisation failed; the update was skipped, counted */
+    CS_E_FULL = -9          /* an output buffer was too small: the rest is kept for the next call */
+} cs_status_t;
+
+const char *cs_status_str(cs_status_t status);
+
+typedef enum {
+    CS_ALGO_FASTSLAM2 = 0,
+    CS_ALGO_EKF = 1
+} cs_algorithm_t;
+
+/* Cone classes as in the EUFS track files and the eufs_msgs cone message. */
+typedef enum {
+    CS_TAG_UNKNOWN = 0,     /* colour not known: matches a landmark of any colour */
+    CS_TAG_BLUE = 1,        /* left boundary */
+    CS_TAG_YELLOW = 2,      /* right boundary */
+    CS_TAG_ORANGE = 3,      /* small orange */
+    CS_TAG_BIG_ORANGE = 4,
+    CS_TAG_COUNT = 5
+} cs_tag_t;
+
+const char *cs_tag_name(cs_tag_t tag);
+
+/* Rear-axle pose in the world frame; yaw counter-clockwise from +x, in (-pi, pi]. */
+typedef struct {
+    double x_m;
+    double y_m;
+    double yaw_rad;
+} cs_pose_t;
+
+typedef struct {
+    cs_time_us_t stamp_us;
+    cs_pose_t pose;
+    double cov[3][3];       /* over (x_m, y_m, yaw_rad): m^2, m*rad, rad^2 */
+} cs_pose_estimate_t;
+
+/* One odometry sample. Wheel speeds are angular (rad/s, positive forward); the CAN codec converts
+ * from the bus's rpm. steer_rad is the road-wheel angle, positive to the left. */
+typedef struct {
+    cs_time_us_t stamp_us;
+    double wheel_fl_radps;
+    double wheel_fr_radps;
+    double wheel_rl_radps;
+    double wheel_rr_radps;
+    double steer_rad;
+    double yaw_rate_radps;  /* used only when has_yaw_rate */
+    bool has_yaw_rate;
+} cs_odom_sample_t;
+
+/* One detected cone, Cartesian in the vehicle frame (base_footprint: x forward, y left). */
+typedef struct {
+    double x_m;
+    double y_m;
+    cs_tag_t tag;
+} cs_cone_obs_t;
+
+typedef struct {
+    cs_time_us_t stamp_us;  /* capture time on the odometry's clock */
+    uint32_t n_cones;
+    const cs_cone_obs_t *cones;
+} cs_frame_t;
+
+/* A mapped cone. id stays the same for the life of the landmark, across resampling. */
+typedef struct {
+    uint32_t id;
+    cs_tag_t tag;
+    double x_m;
+    double y_m;
+    double cov_xx_m2;
+    double cov_xy_m2;
+    double cov_yy_m2;
+    uint32_t n_obs;         /* times it was associated (incl. the observation that created it) */
+    bool confirmed;         /* false while tentative */
+} cs_landmark_t;
+
+typedef enum {
+    CS_CHANGE_NEW = 0,
+    CS_CHANGE_UPDATED = 1,
+    CS_CHANGE_REMOVED = 2
+} cs_change_kind_t;
+
+/* One entry of the map-update message (thesis §4.4.9). For REMOVED, the landmark holds the last
+ * reported position. */
+typedef struct {
+    cs_change_kind_t kind;
+    cs_landmark_t landmark;
+} cs_map_change_t;
+
+/* Counters of everything the core accepted, rejected or clipped. Monotonic from init. */
+typedef struct {
+    uint64_t odom_accepted;
+    uint64_t odom_rejected_stale;     /* stamp not after the newest sample */
+    uint64_t odom_rejected_input;     /* non-finite or absurd values */
+    uint64_t frames_accepted;
+    uint64_t frames_rejected_stale;   /* stamp not after the last processed frame, or before the history */
+    uint64_t frames_rejected_future;  /* stamp too far ahead of the newest odometry */
+    uint64_t frames_rejected_no_odom;
+    uint64_t frames_extrapolated;     /* pose at stamp extrapolated from the newest sample */
+    uint64_t cones_accepted;
+    uint64_t cones_rejected_input;    /* non-finite, out of range, or bad tag */
+    uint64_t cones_over_capacity;     /* beyond CS_MAX_CONES_PER_FRAME */
+    uint64_t landmarks_created;
+    uint64_t landmarks_removed;
+    uint64_t landmark_capacity_overflow; /* new landmark wanted, no free slot */
+    uint64_t associations;
+    uint64_t ambiguous_ignored;       /* between the association gate and the new-landmark gate */
+    uint64_t resamples;
+    uint64_t numeric_failures;
+    uint64_t odom_ring_folded;        /* ring full: oldest sample folded into the pending motion */
+} cs_counters_t;
+
+#endif
