@@ -45,6 +45,13 @@ extern int cs_test_checks;
         }                                                                                  \
     } while (0)
 
+/* Discards a warn_unused_result status where a test does not care. */
+#define CS_IGNORE(expr)            \
+    do {                           \
+        int cs_ignored_ = (int)(expr); \
+        (void)cs_ignored_;         \
+    } while (0)
+
 typedef struct {
     const char *name;
     cs_test_fn_t fn;

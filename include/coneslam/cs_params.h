@@ -76,6 +76,7 @@ typedef enum {
 
 typedef struct {
     const char *name;       /* the field's name; also the config-file key */
+    const char *section;    /* the config-file section it is written under */
     const char *unit;       /* "m", "rad", "1", ... */
     const char *doc;        /* one line */
     cs_param_type_t type;

@@ -1,0 +1,87 @@
+/*
+ * coneslam node config file: reads an INI file (with inih) into the core's cs_params_t plus the node's
+ * own settings, at start-up only.
+ *
+ * Every key lives in a table: the core's (cs_params_table(), include/coneslam/cs_params.h) and the
+ * node's (cs_node_keys_table(), below). A new node setting is a new field in cs_node_config_t and a new
+ * row in the node table, nothing else. The reader is strict: an unknown section or key, a key in the
+ * wrong section, a duplicated key, a value that does not parse (completely), an out-of-range value or a
+ * broken cross-field rule is an error whose message names the file, the line, the key and the value.
+ * Keys the file does not set keep their defaults.
+ *
+ * Contract: no global state; reentrant (inih keeps no state between calls). Memory is the caller's:
+ * *out and err. On failure *out is left untouched. Numbers are read with strtod/strtoll, which follow
+ * the C locale the node runs in (the node never calls setlocale). Never aborts on file data: every
+ * problem in the input is a CS_E_PARAM with a message.
+ */
+#ifndef CONESLAM_FIRMWARE_CS_CONFIG_FILE_H
+#define CONESLAM_FIRMWARE_CS_CONFIG_FILE_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "coneslam/cs_params.h"
+#include "coneslam/cs_types.h"
+
+/* A size for the caller's error buffer that fits every message with a reasonable path. */
+#define CS_CONFIG_ERR_LEN 512
+
+typedef struct {
+    cs_params_t slam;               /* the core's tunables, sections [vehicle] ... [map] */
+
+    /* --- [node] --- */
+    cs_algorithm_t algorithm;       /* which SLAM back end runs */
+    uint64_t seed;                  /* seed of the core's PRNG */
+} cs_node_config_t;
+
+typedef enum {
+    CS_NODE_KEY_STRING = 0,         /* char[size] field; the value must fit with its NUL */
+    CS_NODE_KEY_BOOL = 1,           /* bool field; "true" or "false" */
+    CS_NODE_KEY_INT = 2,            /* int32_t or int64_t field (by size); decimal integer */
+    CS_NODE_KEY_UINT = 3,           /* uint32_t or uint64_t field (by size); decimal integer */
+    CS_NODE_KEY_DOUBLE = 4,         /* double field; a finite number */
+    CS_NODE_KEY_CHOICE = 5          /* an enum field (int-sized); one of the row's choice names */
+} cs_node_key_type_t;
+
+typedef struct {
+    const char *name;               /* as written in the file */
+    int value;                      /* the enum value stored */
+} cs_node_choice_t;
+
+typedef struct {
+    const char *name;               /* the config-file key */
+    const char *section;            /* the section it is written under */
+    const char *unit;               /* "m", "s", "1", ...; "" for strings, bools and choices */
+    const char *doc;                /* one line */
+    cs_node_key_type_t type;
+    size_t offset;                  /* offsetof(cs_node_config_t, field) */
+    size_t size;                    /* sizeof the field (a STRING's capacity, NUL included) */
+    const char *def;                /* the default, written exactly as in the file */
+    const char *min;                /* INT, UINT, DOUBLE: inclusive bounds, written as in the file; */
+    const char *max;                /*   NULL means the field type's own limit */
+    const cs_node_choice_t *choices;/* CHOICE: allowed names, ended by {NULL, 0} */
+} cs_node_key_info_t;
+
+/* The node's keys, in file order. *count receives the length. */
+const cs_node_key_info_t *cs_node_keys_table(uint32_t *count);
+const cs_node_key_info_t *cs_node_key_find(const char *name);
+
+/* The core's defaults (cs_params_default) and every node key's default. */
+void cs_node_config_default(cs_node_config_t *cfg);
+
+/* Parses one value written as in the file into the field key describes, in the struct at base
+ * (normally a cs_node_config_t; the tests use their own rows). On failure the field is untouched and
+ * err says "section.key = value ..." and why. Also the seam for a command-line override. */
+CS_NODISCARD cs_status_t cs_node_key_parse(const cs_node_key_info_t *key, const char *text, void *base, char *err,
+                                           size_t err_len);
+
+/* Fills *out with the defaults, then applies the file at path. Errors start "path:line: ", or
+ * "path: " for a file-level one (cannot open or read it, a cross-field rule). err may be NULL. */
+CS_NODISCARD cs_status_t cs_config_load_file(const char *path, cs_node_config_t *out, char *err, size_t err_len);
+
+/* The same for a NUL-terminated text (tests and fuzzing); messages name it "<string>". */
+CS_NODISCARD cs_status_t cs_config_load_string(const char *text, cs_node_config_t *out, char *err,
+                                               size_t err_len);
+
+#endif

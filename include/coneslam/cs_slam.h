@@ -1,0 +1,68 @@
+/*
+ * coneslam: cone-landmark SLAM (FastSLAM 2.0 or EKF SLAM) over caller-owned, fixed-size state.
+ *
+ * Contract
+ * - The caller places one cs_slam_t (static storage: it is tens of MB at the default capacities) and
+ *   owns every buffer passed in. The core never allocates, never reads a clock and does no I/O.
+ * - Feed odometry samples and perception frames in any interleaving; each stream must be in stamp
+ *   order (late or out-of-order input is rejected and counted, never processed). A frame is fused
+ *   with the odometry integrated up to its stamp, so feed the odometry that covers a frame first
+ *   (the node orders inputs by stamp).
+ * - Same params, seed and inputs give bit-identical outputs on any machine.
+ * - Not thread-safe: one state, one thread. Work per call is bounded by the capacities.
+ */
+#ifndef CONESLAM_CS_SLAM_H
+#define CONESLAM_CS_SLAM_H
+
+#include "coneslam/cs_params.h"
+#include "coneslam/cs_state.h"
+#include "coneslam/cs_types.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* Starts a filter at the given world pose (the track's car_start), with certainty. params are copied
+ * and checked; n_particles and ekf_max_landmarks must be within the compile-time capacities. */
+CS_NODISCARD cs_status_t cs_slam_init(cs_slam_t *slam, cs_algorithm_t algorithm, const cs_params_t *params,
+                                      cs_pose_t start, uint64_t seed);
+
+/* One odometry sample. CS_E_STALE if not newer than the newest, CS_E_INPUT if non-finite or absurd. */
+CS_NODISCARD cs_status_t cs_slam_add_odometry(cs_slam_t *slam, const cs_odom_sample_t *sample);
+
+/* One perception frame: predict to its stamp, associate, update, manage the landmark life-cycle.
+ * Cones beyond CS_MAX_CONES_PER_FRAME, or individually bad, are dropped and counted; the rest of the
+ * frame is processed. Rejections of the whole frame: CS_E_STALE, CS_E_FUTURE, CS_E_NO_ODOM. */
+CS_NODISCARD cs_status_t cs_slam_add_frame(cs_slam_t *slam, const cs_frame_t *frame);
+
+/* The pose at the last processed frame (the weighted mean for FastSLAM), with its covariance. */
+CS_NODISCARD cs_status_t cs_slam_get_pose(const cs_slam_t *slam, cs_pose_estimate_t *out);
+
+/* Dead-reckons the estimate forward with the odometry received since the last frame, to the newest
+ * odometry stamp; the covariance is the last frame's (this is for publishing between frames). */
+CS_NODISCARD cs_status_t cs_slam_get_pose_predicted(const cs_slam_t *slam, cs_pose_estimate_t *out);
+
+/* Map iteration over the confirmed landmarks (FastSLAM: of the best particle), in slot order:
+ *   cs_map_iter_t it = {0}; cs_landmark_t lm; while (cs_slam_map_next(slam, &it, &lm)) { ... } */
+typedef struct {
+    uint32_t next_slot;
+} cs_map_iter_t;
+bool cs_slam_map_next(const cs_slam_t *slam, cs_map_iter_t *it, cs_landmark_t *out);
+uint32_t cs_slam_map_count(const cs_slam_t *slam);
+
+/* The landmarks that changed since the last call: NEW (first reported), UPDATED (moved more than
+ * params.map_update_threshold_m since last reported, or changed colour), REMOVED (reported before,
+ * gone now). Writes at most cap entries; returns CS_E_FULL when more are pending (call again: nothing
+ * is lost) and CS_OK when *n_out is all there was. */
+CS_NODISCARD cs_status_t cs_slam_changes(cs_slam_t *slam, cs_map_change_t *out, uint32_t cap, uint32_t *n_out);
+
+const cs_counters_t *cs_slam_counters(const cs_slam_t *slam);
+
+/* FastSLAM: effective particle count after the last frame; EKF: 1. */
+double cs_slam_neff(const cs_slam_t *slam);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif

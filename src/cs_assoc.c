@@ -1,0 +1,280 @@
+#include "cs_assoc.h"
+
+#include <math.h>
+
+#include "cs_math.h"
+
+static bool finite(double v) {
+    return v == v && v - v == 0.0;
+}
+
+uint32_t cs_obs_prepare(const cs_params_t *p, const cs_frame_t *frame, cs_obs_t *out, cs_counters_t *counters) {
+    uint32_t n = 0;
+    uint32_t n_in = frame->n_cones;
+    if (n_in > 0 && frame->cones == NULL) {
+        counters->cones_rejected_input += n_in;
+        return 0;
+    }
+    for (uint32_t i = 0; i < n_in; i++) {
+        const cs_cone_obs_t *c = &frame->cones[i];
+        if (!finite(c->x_m) || !finite(c->y_m) || (int)c->tag < 0 || (int)c->tag >= CS_TAG_COUNT) {
+            counters->cones_rejected_input++;
+            continue;
+        }
+        double r = cs_hypot2(c->x_m, c->y_m);
+        if (r < p->obs_min_range_m || r > p->obs_max_range_m) {
+            counters->cones_rejected_input++;
+            continue;
+        }
+        if (n == CS_MAX_CONES_PER_FRAME) {
+            counters->cones_over_capacity++;
+            continue;
+        }
+        cs_obs_t *o = &out[n++];
+        o->x_m = c->x_m;
+        o->y_m = c->y_m;
+        o->range_m = r;
+        o->bearing_rad = cs_atan2(c->y_m, c->x_m);
+        o->tag = c->tag;
+        counters->cones_accepted++;
+    }
+    return n;
+}
+
+bool cs_tag_compatible(cs_tag_t obs_tag, cs_tag_t lm_tag) {
+    return obs_tag == CS_TAG_UNKNOWN || lm_tag == CS_TAG_UNKNOWN || obs_tag == lm_tag;
+}
+
+cs_tag_t cs_lm_tag(const cs_lm_t *lm) {
+    uint8_t best = 0;
+    cs_tag_t tag = CS_TAG_UNKNOWN;
+    for (int i = 0; i < 4; i++) {
+        if (lm->votes[i] > best) {
+            best = lm->votes[i];
+            tag = (cs_tag_t)(i + 1);
+        }
+    }
+    return tag;
+}
+
+bool cs_obs_predict(const cs_pose_t *pose, double mx_m, double my_m, double *range_m, double *bearing_rad,
+                    double hx[2][3], double hm[2][2]) {
+    double dx = mx_m - pose->x_m, dy = my_m - pose->y_m;
+    double q = dx * dx + dy * dy;
+    if (!(q > 1e-12)) {
+        return false;
+    }
+    double r = cs_sqrt(q);
+    *range_m = r;
+    *bearing_rad = cs_wrap_pi(cs_atan2(dy, dx) - pose->yaw_rad);
+    hm[0][0] = dx / r;
+    hm[0][1] = dy / r;
+    hm[1][0] = -dy / q;
+    hm[1][1] = dx / q;
+    hx[0][0] = -hm[0][0];
+    hx[0][1] = -hm[0][1];
+    hx[0][2] = 0.0;
+    hx[1][0] = -hm[1][0];
+    hx[1][1] = -hm[1][1];
+    hx[1][2] = -1.0;
+    return true;
+}
+
+void cs_obs_noise(const cs_params_t *p, double range_m, double r[2][2]) {
+    (void)range_m;
+    r[0][0] = p->obs_sigma_range_m * p->obs_sigma_range_m;
+    r[1][1] = p->obs_sigma_bearing_rad * p->obs_sigma_bearing_rad;
+    r[0][1] = r[1][0] = 0.0;
+}
+
+bool cs_mahalanobis2(double s[2][2], const double nu[2], double *d2, double *log_det) {
+    double det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
+    if (!(det > 0.0) || !(s[0][0] > 0.0) || !finite(det)) {
+        return false;
+    }
+    /* nu^T S^-1 nu with S^-1 = adj(S) / det. */
+    double v = (s[1][1] * nu[0] * nu[0] - (s[0][1] + s[1][0]) * nu[0] * nu[1] + s[0][0] * nu[1] * nu[1]) / det;
+    *d2 = v;
+    if (log_det != NULL) {
+        *log_det = cs_log(det);
+    }
+    return finite(v);
+}
+
+void cs_assoc_solve(const cs_params_t *p, cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
+                    const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate) {
+    /* Insertion sort: stable, deterministic, and the pair lists are short. */
+    for (uint32_t i = 1; i < n_pairs; i++) {
+        cs_assoc_pair_t key = pairs[i];
+        uint32_t j = i;
+        while (j > 0 && pairs[j - 1].d2 > key.d2) {
+            pairs[j] = pairs[j - 1];
+            j--;
+        }
+        pairs[j] = key;
+    }
+    for (uint32_t k = 0; k < n_obs; k++) {
+        assign[k] = CS_SLOT_NONE;
+        fate[k] = (min_d2[k] >= p->new_landmark_chi2) ? CS_OBS_NEW : CS_OBS_AMBIGUOUS;
+    }
+    for (uint32_t i = 0; i < n_pairs; i++) {
+        const cs_assoc_pair_t *pr = &pairs[i];
+        if (pr->d2 >= p->assoc_gate_chi2) {
+            break;
+        }
+        if (assign[pr->obs] != CS_SLOT_NONE) {
+            continue;
+        }
+        bool taken = false;
+        for (uint32_t k = 0; k < n_obs; k++) {
+            if (assign[k] == pr->slot) {
+                taken = true;
+                break;
+            }
+        }
+        if (taken) {
+            continue;
+        }
+        assign[pr->obs] = pr->slot;
+        fate[pr->obs] = CS_OBS_MATCHED;
+    }
+}
+
+bool cs_lm_visible(const cs_params_t *p, const cs_pose_t *pose, double mx_m, double my_m) {
+    double dx = mx_m - pose->x_m, dy = my_m - pose->y_m;
+    double r = cs_hypot2(dx, dy);
+    double m = p->lm_visible_margin;
+    if (r > p->obs_max_range_m * m || r < p->obs_min_range_m / m) {
+        return false;
+    }
+    double b = cs_wrap_pi(cs_atan2(dy, dx) - pose->yaw_rad);
+    return fabs(b) < 0.5 * p->obs_fov_rad * m;
+}
+
+void cs_lm_hit(const cs_params_t *p, cs_lm_t *lm, cs_tag_t tag) {
+    if (lm->n_obs < UINT16_MAX) {
+        lm->n_obs++;
+    }
+    lm->misses = 0;
+    if (tag != CS_TAG_UNKNOWN) {
+        int i = (int)tag - 1;
+        if (lm->votes[i] == UINT8_MAX) {
+            for (int k = 0; k < 4; k++) {
+                lm->votes[k] = (uint8_t)(lm->votes[k] / 2);
+            }
+        }
+        lm->votes[i]++;
+    }
+    if (lm->n_obs >= p->lm_confirm_obs) {
+        lm->flags |= CS_LM_CONFIRMED;
+    }
+}
+
+void cs_lm_found(const cs_params_t *p, cs_lm_t *lm, double mx_m, double my_m, double cov[2][2], cs_tag_t tag) {
+    lm->mx_m = mx_m;
+    lm->my_m = my_m;
+    lm->pxx_m2 = cov[0][0];
+    lm->pxy_m2 = 0.5 * (cov[0][1] + cov[1][0]);
+    lm->pyy_m2 = cov[1][1];
+    lm->n_obs = 0;
+    lm->misses = 0;
+    lm->flags = CS_LM_ACTIVE;
+    for (int k = 0; k < 4; k++) {
+        lm->votes[k] = 0;
+    }
+    cs_lm_hit(p, lm, tag);
+}
+
+bool cs_lm_missed(const cs_params_t *p, cs_lm_t *lm) {
+    if (lm->misses < UINT8_MAX) {
+        lm->misses++;
+    }
+    uint32_t limit = (lm->flags & CS_LM_CONFIRMED) ? p->lm_confirmed_max_misses : p->lm_tentative_max_misses;
+    if (limit > UINT8_MAX) {
+        limit = UINT8_MAX;
+    }
+    return lm->misses >= limit;
+}
+
+void cs_lm_from_obs(const cs_params_t *p, const cs_pose_t *pose, const cs_obs_t *o, double *mx_m, double *my_m,
+                    double cov[2][2]) {
+    double s, c;
+    cs_sincos(pose->yaw_rad + o->bearing_rad, &s, &c);
+    *mx_m = pose->x_m + o->range_m * c;
+    *my_m = pose->y_m + o->range_m * s;
+    /* G = d(m)/d(range, bearing); cov = G R G^T. */
+    double r[2][2];
+    cs_obs_noise(p, o->range_m, r);
+    double g[2][2] = {{c, -o->range_m * s}, {s, o->range_m * c}};
+    double vr = r[0][0], vb = r[1][1];
+    cov[0][0] = g[0][0] * g[0][0] * vr + g[0][1] * g[0][1] * vb;
+    cov[1][1] = g[1][0] * g[1][0] * vr + g[1][1] * g[1][1] * vb;
+    cov[0][1] = cov[1][0] = g[0][0] * g[1][0] * vr + g[0][1] * g[1][1] * vb;
+}
+
+bool cs_lm_update(const cs_params_t *p, const cs_pose_t *pose, const cs_obs_t *o, cs_lm_t *lm) {
+    double zr, zb, hx[2][3], h[2][2];
+    if (!cs_obs_predict(pose, lm->mx_m, lm->my_m, &zr, &zb, hx, h)) {
+        return false;
+    }
+    double r[2][2];
+    cs_obs_noise(p, o->range_m, r);
+    double P[2][2] = {{lm->pxx_m2, lm->pxy_m2}, {lm->pxy_m2, lm->pyy_m2}};
+    /* PH^T (2x2) and S = H P H^T + R. */
+    double pht[2][2], s[2][2];
+    for (int i = 0; i < 2; i++) {
+        for (int j = 0; j < 2; j++) {
+            pht[i][j] = P[i][0] * h[j][0] + P[i][1] * h[j][1];
+        }
+    }
+    for (int i = 0; i < 2; i++) {
+        for (int j = 0; j < 2; j++) {
+            s[i][j] = h[i][0] * pht[0][j] + h[i][1] * pht[1][j] + r[i][j];
+        }
+    }
+    s[0][1] = s[1][0] = 0.5 * (s[0][1] + s[1][0]);
+    double det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
+    if (!(det > 0.0) || !finite(det)) {
+        return false;
+    }
+    double si[2][2] = {{s[1][1] / det, -s[0][1] / det}, {-s[1][0] / det, s[0][0] / det}};
+    double k[2][2];
+    for (int i = 0; i < 2; i++) {
+        for (int j = 0; j < 2; j++) {
+            k[i][j] = pht[i][0] * si[0][j] + pht[i][1] * si[1][j];
+        }
+    }
+    double nu[2] = {o->range_m - zr, cs_wrap_pi(o->bearing_rad - zb)};
+    double mx = lm->mx_m + k[0][0] * nu[0] + k[0][1] * nu[1];
+    double my = lm->my_m + k[1][0] * nu[0] + k[1][1] * nu[1];
+    /* Joseph form: (I-KH) P (I-KH)^T + K R K^T keeps P symmetric positive definite. */
+    double a[2][2];
+    for (int i = 0; i < 2; i++) {
+        for (int j = 0; j < 2; j++) {
+            a[i][j] = (i == j ? 1.0 : 0.0) - (k[i][0] * h[0][j] + k[i][1] * h[1][j]);
+        }
+    }
+    double ap[2][2], np[2][2];
+    for (int i = 0; i < 2; i++) {
+        for (int j = 0; j < 2; j++) {
+            ap[i][j] = a[i][0] * P[0][j] + a[i][1] * P[1][j];
+        }
+    }
+    for (int i = 0; i < 2; i++) {
+        for (int j = 0; j < 2; j++) {
+            np[i][j] = ap[i][0] * a[j][0] + ap[i][1] * a[j][1] + k[i][0] * r[0][0] * k[j][0] +
+                       k[i][1] * r[1][1] * k[j][1];
+        }
+    }
+    double pxy = 0.5 * (np[0][1] + np[1][0]);
+    if (!finite(mx) || !finite(my) || !(np[0][0] > 0.0) || !(np[1][1] > 0.0) ||
+        !(np[0][0] * np[1][1] - pxy * pxy > 0.0)) {
+        return false;
+    }
+    lm->mx_m = mx;
+    lm->my_m = my;
+    lm->pxx_m2 = np[0][0];
+    lm->pxy_m2 = pxy;
+    lm->pyy_m2 = np[1][1];
+    return true;
+}

@@ -1,0 +1,52 @@
+/* Policy shared by both filters: observation preprocessing, the range-bearing measurement model,
+ * colour rules, gated one-to-one association, and the landmark life-cycle (tentative until seen
+ * lm_confirm_obs times; removed when missed where it should have been visible). */
+#ifndef CONESLAM_CS_ASSOC_H
+#define CONESLAM_CS_ASSOC_H
+
+#include "coneslam/cs_params.h"
+#include "coneslam/cs_state.h"
+
+#define CS_MAX_PAIRS (CS_MAX_CONES_PER_FRAME * CS_MAX_CANDIDATES)
+
+
+/* Validates and converts a frame's cones; counts rejections. Returns how many were kept. */
+uint32_t cs_obs_prepare(const cs_params_t *p, const cs_frame_t *frame, cs_obs_t *out, cs_counters_t *counters);
+
+bool cs_tag_compatible(cs_tag_t obs_tag, cs_tag_t lm_tag);
+cs_tag_t cs_lm_tag(const cs_lm_t *lm);
+
+/* Predicted range/bearing of landmark (mx, my) from pose, and the Jacobians w.r.t. the pose (2x3)
+ * and the landmark (2x2). False when the landmark sits on the pose (no bearing). */
+bool cs_obs_predict(const cs_pose_t *pose, double mx_m, double my_m, double *range_m, double *bearing_rad,
+                    double hx[2][3], double hm[2][2]);
+/* The measurement noise R (2x2) for an observation at range_m. */
+void cs_obs_noise(const cs_params_t *p, double range_m, double r[2][2]);
+/* Mahalanobis^2 of innovation nu under S; false when S is not positive definite. Also returns
+ * log det S. */
+bool cs_mahalanobis2(double s[2][2], const double nu[2], double *d2, double *log_det);
+
+/* Greedy one-to-one assignment, smallest Mahalanobis first. pairs is sorted in place. min_d2[k] is
+ * the smallest d2 of observation k over all its candidates (INFINITY if none). */
+void cs_assoc_solve(const cs_params_t *p, cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
+                    const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate);
+
+/* Whether a landmark at (mx, my) should have been seen from pose: inside lm_visible_margin of the
+ * range limits and of the field of view. */
+bool cs_lm_visible(const cs_params_t *p, const cs_pose_t *pose, double mx_m, double my_m);
+
+/* A landmark was associated with an observation of tag. */
+void cs_lm_hit(const cs_params_t *p, cs_lm_t *lm, cs_tag_t tag);
+/* Initialises a landmark from its first observation. */
+void cs_lm_found(const cs_params_t *p, cs_lm_t *lm, double mx_m, double my_m, double cov[2][2], cs_tag_t tag);
+/* A visible landmark was not seen: true when the life-cycle removes it. */
+bool cs_lm_missed(const cs_params_t *p, cs_lm_t *lm);
+
+/* Initial landmark mean and covariance from a pose and an observation. */
+void cs_lm_from_obs(const cs_params_t *p, const cs_pose_t *pose, const cs_obs_t *o, double *mx_m, double *my_m,
+                    double cov[2][2]);
+
+/* 2x2 EKF update of a landmark seen from a known pose (Joseph form). False on a numeric failure. */
+bool cs_lm_update(const cs_params_t *p, const cs_pose_t *pose, const cs_obs_t *o, cs_lm_t *lm);
+
+#endif

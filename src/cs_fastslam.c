@@ -1,0 +1,615 @@
+/*
+ * FastSLAM 2.0 (Montemerlo et al. 2003) over landmark slots shared by all particles.
+ *
+ * Memory: each particle's map is an array of copy-on-write blocks of CS_LM_BLOCK landmarks from one
+ * pool; resampling copies block references, not landmarks, so its cost does not grow with the map.
+ * A slot is one landmark id across the filter: particles that found a landmark from the same
+ * observation share its slot, which keeps ids stable across resampling. Slots no particle holds are
+ * reclaimed a few per frame.
+ */
+#include <math.h>
+#include <string.h>
+
+#include "cs_assoc.h"
+#include "cs_filter.h"
+#include "cs_grid.h"
+#include "cs_math.h"
+#include "cs_motion.h"
+#include "cs_rng.h"
+
+#define CS_GC_PER_FRAME 8u
+#define CS_SLOT_FAILED (CS_SLOT_NONE - 1u)
+
+static cs_particle_t *live(cs_fastslam_t *fs) {
+    return fs->parts[fs->cur];
+}
+
+static const cs_particle_t *live_c(const cs_fastslam_t *fs) {
+    return fs->parts[fs->cur];
+}
+
+static uint32_t pool_alloc(cs_fastslam_t *fs) {
+    if (fs->n_pool_free == 0) {
+        return CS_SLOT_NONE;
+    }
+    uint32_t b = fs->pool_free[--fs->n_pool_free];
+    fs->refcount[b] = 1;
+    return b;
+}
+
+static void block_release(cs_fastslam_t *fs, uint32_t b) {
+    if (b == CS_SLOT_NONE) {
+        return;
+    }
+    if (--fs->refcount[b] == 0) {
+        fs->pool_free[fs->n_pool_free++] = b;
+    }
+}
+
+static const cs_lm_t *lm_get(const cs_fastslam_t *fs, const cs_particle_t *pt, uint32_t slot) {
+    uint32_t b = pt->block[slot / CS_LM_BLOCK];
+    if (b == CS_SLOT_NONE) {
+        return NULL;
+    }
+    const cs_lm_t *lm = &fs->pool[b].lm[slot % CS_LM_BLOCK];
+    return (lm->flags & CS_LM_ACTIVE) ? lm : NULL;
+}
+
+/* Writable landmark of a particle: clones a shared block first (copy-on-write). */
+static cs_lm_t *lm_write(cs_fastslam_t *fs, cs_particle_t *pt, uint32_t slot) {
+    uint32_t bi = slot / CS_LM_BLOCK;
+    uint32_t b = pt->block[bi];
+    if (b == CS_SLOT_NONE) {
+        uint32_t nb = pool_alloc(fs);
+        if (nb == CS_SLOT_NONE) {
+            return NULL;
+        }
+        memset(&fs->pool[nb], 0, sizeof fs->pool[nb]);
+        pt->block[bi] = nb;
+        b = nb;
+    } else if (fs->refcount[b] > 1) {
+        uint32_t nb = pool_alloc(fs);
+        if (nb == CS_SLOT_NONE) {
+            return NULL;
+        }
+        fs->pool[nb] = fs->pool[b];
+        fs->refcount[b]--;
+        pt->block[bi] = nb;
+        b = nb;
+    }
+    return &fs->pool[b].lm[slot % CS_LM_BLOCK];
+}
+
+static uint32_t slot_alloc(cs_fastslam_t *fs) {
+    cs_slots_t *sl = &fs->slots;
+    if (sl->n_free == 0) {
+        return CS_SLOT_NONE;
+    }
+    uint32_t s = sl->free_stack[--sl->n_free];
+    sl->used[s] = 1;
+    sl->n_used++;
+    if (s / CS_LM_BLOCK + 1 > fs->hi_block) {
+        fs->hi_block = s / CS_LM_BLOCK + 1;
+    }
+    return s;
+}
+
+static bool slot_held(const cs_fastslam_t *fs, uint32_t slot) {
+    const cs_particle_t *pt = live_c(fs);
+    for (uint32_t i = 0; i < fs->n_particles; i++) {
+        if (lm_get(fs, &pt[i], slot) != NULL) {
+            return true;
+        }
+    }
+    return false;
+}
+
+static void slot_free(cs_slam_t *slam, uint32_t slot) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    cs_slots_t *sl = &fs->slots;
+    cs_grid_remove(&fs->grid, slot);
+    sl->used[slot] = 0;
+    sl->gen[slot]++;
+    sl->n_used--;
+    sl->free_stack[sl->n_free++] = slot;
+    slam->counters.landmarks_removed++;
+}
+
+static void gc_enqueue(cs_fastslam_t *fs, uint32_t slot) {
+    cs_slots_t *sl = &fs->slots;
+    if (!sl->gc_queued[slot] && sl->gc_n < CS_MAX_LANDMARKS) {
+        sl->gc_queued[slot] = 1;
+        sl->gc_queue[sl->gc_n++] = slot;
+    }
+}
+
+/* Bounded reclamation: the queue of slots some particle dropped, then a sweep that finds slots
+ * whose holders all died in resampling. */
+static void gc_step(cs_slam_t *slam) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    cs_slots_t *sl = &fs->slots;
+    for (uint32_t k = 0; k < CS_GC_PER_FRAME && sl->gc_n > 0; k++) {
+        uint32_t s = sl->gc_queue[--sl->gc_n];
+        sl->gc_queued[s] = 0;
+        if (sl->used[s] && !slot_held(fs, s)) {
+            slot_free(slam, s);
+        }
+    }
+    for (uint32_t k = 0; k < CS_GC_PER_FRAME; k++) {
+        uint32_t s = sl->sweep_cursor;
+        sl->sweep_cursor = (s + 1) % CS_MAX_LANDMARKS;
+        if (sl->used[s] && !sl->gc_queued[s] && !slot_held(fs, s)) {
+            slot_free(slam, s);
+        }
+    }
+}
+
+void cs_fs_init(cs_slam_t *slam, cs_pose_t start) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    fs->n_particles = slam->params.n_particles;
+    fs->cur = 0;
+    fs->best = 0;
+    fs->neff = (double)fs->n_particles;
+    fs->hi_block = 0;
+    fs->mark_counter = 0;
+    for (uint32_t i = 0; i < CS_MAX_LANDMARKS; i++) {
+        fs->hit_mark[i] = 0;
+    }
+    for (uint32_t i = 0; i < fs->n_particles; i++) {
+        for (int a = 0; a < 2; a++) {
+            cs_particle_t *pt = &fs->parts[a][i];
+            pt->pose = start;
+            pt->log_w = 0.0;
+            for (uint32_t b = 0; b < CS_BLOCKS_PER_MAP; b++) {
+                pt->block[b] = CS_SLOT_NONE;
+            }
+        }
+    }
+    /* Pool blocks pop in ascending order. */
+    fs->n_pool_free = CS_BLOCK_POOL;
+    for (uint32_t i = 0; i < CS_BLOCK_POOL; i++) {
+        fs->pool_free[i] = CS_BLOCK_POOL - 1u - i;
+        fs->refcount[i] = 0;
+    }
+    cs_slots_t *sl = &fs->slots;
+    sl->n_free = CS_MAX_LANDMARKS;
+    sl->gc_n = 0;
+    sl->sweep_cursor = 0;
+    sl->n_used = 0;
+    for (uint32_t i = 0; i < CS_MAX_LANDMARKS; i++) {
+        sl->free_stack[i] = CS_MAX_LANDMARKS - 1u - i;
+        sl->gen[i] = 0;
+        sl->used[i] = 0;
+        sl->gc_queued[i] = 0;
+    }
+    cs_grid_init(&fs->grid, slam->params.grid_cell_m);
+}
+
+/* S = Hx Q Hx^T + Hm Pm Hm^T + R for a landmark seen from an uncertain pose. */
+static void innovation_cov(double hx[2][3], double q[3][3], double hm[2][2], const cs_lm_t *lm,
+                           double r[2][2], double s[2][2]) {
+    double pm[2][2] = {{lm->pxx_m2, lm->pxy_m2}, {lm->pxy_m2, lm->pyy_m2}};
+    for (int i = 0; i < 2; i++) {
+        for (int j = 0; j < 2; j++) {
+            double v = r[i][j];
+            for (int a = 0; a < 3; a++) {
+                for (int b = 0; b < 3; b++) {
+                    v += hx[i][a] * q[a][b] * hx[j][b];
+                }
+            }
+            for (int a = 0; a < 2; a++) {
+                for (int b = 0; b < 2; b++) {
+                    v += hm[i][a] * pm[a][b] * hm[j][b];
+                }
+            }
+            s[i][j] = v;
+        }
+    }
+    s[0][1] = s[1][0] = 0.5 * (s[0][1] + s[1][0]);
+}
+
+/* Draw from N(mu, sig) with a 3x3 Cholesky factor; a non-positive pivot contributes no noise. */
+static cs_pose_t sample_pose(cs_rng_t *rng, const double mu[3], double sig[3][3]) {
+    double l[3][3] = {{0}};
+    for (int j = 0; j < 3; j++) {
+        double d = sig[j][j];
+        for (int k = 0; k < j; k++) {
+            d -= l[j][k] * l[j][k];
+        }
+        if (!(d > 1e-300)) {
+            continue; /* column stays zero */
+        }
+        l[j][j] = cs_sqrt(d);
+        for (int i = j + 1; i < 3; i++) {
+            double v = sig[i][j];
+            for (int k = 0; k < j; k++) {
+                v -= l[i][k] * l[j][k];
+            }
+            l[i][j] = v / l[j][j];
+        }
+    }
+    double n[3];
+    for (int i = 0; i < 3; i++) {
+        n[i] = cs_rng_gauss(rng);
+    }
+    cs_pose_t x;
+    x.x_m = mu[0] + l[0][0] * n[0];
+    x.y_m = mu[1] + l[1][0] * n[0] + l[1][1] * n[1];
+    x.yaw_rad = cs_wrap_pi(mu[2] + l[2][0] * n[0] + l[2][1] * n[1] + l[2][2] * n[2]);
+    return x;
+}
+
+/* FastSLAM 2.0 proposal: fold one associated observation into the pose Gaussian (mu, sig). */
+static void refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_lm_t *lm, double mu[3],
+                            double sig[3][3]) {
+    cs_pose_t m = {mu[0], mu[1], mu[2]};
+    double zr, zb, hx[2][3], hm[2][2], r[2][2];
+    if (!cs_obs_predict(&m, lm->mx_m, lm->my_m, &zr, &zb, hx, hm)) {
+        return;
+    }
+    cs_obs_noise(p, o->range_m, r);
+    double s[2][2];
+    /* Sx = Hx sig Hx^T + (Hm Pm Hm^T + R) */
+    innovation_cov(hx, sig, hm, lm, r, s);
+    double det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
+    if (!(det > 0.0)) {
+        return;
+    }
+    double si[2][2] = {{s[1][1] / det, -s[0][1] / det}, {-s[1][0] / det, s[0][0] / det}};
+    double sht[3][2]; /* sig Hx^T */
+    for (int i = 0; i < 3; i++) {
+        for (int j = 0; j < 2; j++) {
+            sht[i][j] = sig[i][0] * hx[j][0] + sig[i][1] * hx[j][1] + sig[i][2] * hx[j][2];
+        }
+    }
+    double k[3][2];
+    for (int i = 0; i < 3; i++) {
+        for (int j = 0; j < 2; j++) {
+            k[i][j] = sht[i][0] * si[0][j] + sht[i][1] * si[1][j];
+        }
+    }
+    double nu[2] = {o->range_m - zr, cs_wrap_pi(o->bearing_rad - zb)};
+    for (int i = 0; i < 3; i++) {
+        mu[i] += k[i][0] * nu[0] + k[i][1] * nu[1];
+    }
+    mu[2] = cs_wrap_pi(mu[2]);
+    /* sig -= K S K^T == K (sig Hx^T)^T, symmetrised; diagonal kept non-negative. */
+    double ns[3][3];
+    for (int i = 0; i < 3; i++) {
+        for (int j = 0; j < 3; j++) {
+            ns[i][j] = sig[i][j] - (k[i][0] * sht[j][0] + k[i][1] * sht[j][1]);
+        }
+    }
+    for (int i = 0; i < 3; i++) {
+        for (int j = 0; j < 3; j++) {
+            sig[i][j] = 0.5 * (ns[i][j] + ns[j][i]);
+        }
+        if (sig[i][i] < 0.0) {
+            sig[i][i] = 0.0;
+        }
+    }
+}
+
+static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_t *mo, const cs_obs_t *obs,
+                            uint32_t n_obs) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    const cs_params_t *p = &slam->params;
+    cs_assoc_scratch_t *sc = &fs->scratch;
+    cs_pose_t pred = cs_pose_apply(pt->pose, mo);
+    double q[3][3];
+    cs_motion_covariance(p, mo, pred.yaw_rad, q);
+
+    /* Association at the predicted pose, with the motion's uncertainty in the gate. */
+    uint32_t n_pairs = 0;
+    for (uint32_t k = 0; k < n_obs; k++) {
+        sc->min_d2[k] = INFINITY;
+        for (uint32_t c = 0; c < fs->n_cand[k]; c++) {
+            uint32_t slot = fs->cand[k][c];
+            const cs_lm_t *lm = lm_get(fs, pt, slot);
+            if (lm == NULL || !cs_tag_compatible(obs[k].tag, cs_lm_tag(lm))) {
+                continue;
+            }
+            double zr, zb, hx[2][3], hm[2][2], r[2][2], s[2][2];
+            if (!cs_obs_predict(&pred, lm->mx_m, lm->my_m, &zr, &zb, hx, hm)) {
+                continue;
+            }
+            cs_obs_noise(p, obs[k].range_m, r);
+            innovation_cov(hx, q, hm, lm, r, s);
+            double nu[2] = {obs[k].range_m - zr, cs_wrap_pi(obs[k].bearing_rad - zb)};
+            double d2;
+            if (!cs_mahalanobis2(s, nu, &d2, NULL)) {
+                continue;
+            }
+            if (d2 < sc->min_d2[k]) {
+                sc->min_d2[k] = d2;
+            }
+            if (d2 < p->new_landmark_chi2) {
+                sc->pairs[n_pairs].obs = k;
+                sc->pairs[n_pairs].slot = slot;
+                sc->pairs[n_pairs].d2 = d2;
+                n_pairs++;
+            }
+        }
+    }
+    cs_assoc_solve(p, sc->pairs, n_pairs, n_obs, sc->min_d2, sc->assign, sc->fate);
+
+    /* Importance weight at the predicted pose, and the proposal refined by each observation. */
+    double mu[3] = {pred.x_m, pred.y_m, pred.yaw_rad};
+    double sig[3][3];
+    memcpy(sig, q, sizeof sig);
+    double log_w = 0.0;
+    for (uint32_t k = 0; k < n_obs; k++) {
+        if (sc->fate[k] == CS_OBS_NEW) {
+            log_w += p->new_landmark_log_weight;
+            continue;
+        }
+        if (sc->fate[k] != CS_OBS_MATCHED) {
+            continue;
+        }
+        const cs_lm_t *lm = lm_get(fs, pt, sc->assign[k]);
+        double zr, zb, hx[2][3], hm[2][2], r[2][2], s[2][2];
+        if (lm == NULL || !cs_obs_predict(&pred, lm->mx_m, lm->my_m, &zr, &zb, hx, hm)) {
+            continue;
+        }
+        cs_obs_noise(p, obs[k].range_m, r);
+        innovation_cov(hx, q, hm, lm, r, s);
+        double nu[2] = {obs[k].range_m - zr, cs_wrap_pi(obs[k].bearing_rad - zb)};
+        double d2, log_det;
+        if (cs_mahalanobis2(s, nu, &d2, &log_det)) {
+            log_w += -0.5 * d2 - 0.5 * log_det - cs_log(CS_TWO_PI);
+        }
+        refine_proposal(p, &obs[k], lm, mu, sig);
+    }
+    cs_pose_t x = sample_pose(&slam->rng, mu, sig);
+    pt->pose = x;
+    pt->log_w += log_w;
+
+    if (++fs->mark_counter == 0) {
+        /* Wrapped after 2^32 particle updates: forget every old mark once. */
+        for (uint32_t i = 0; i < CS_MAX_LANDMARKS; i++) {
+            fs->hit_mark[i] = 0;
+        }
+        fs->mark_counter = 1;
+    }
+    uint32_t mark = fs->mark_counter;
+    /* Landmark updates from the sampled pose. */
+    for (uint32_t k = 0; k < n_obs; k++) {
+        if (sc->fate[k] == CS_OBS_MATCHED) {
+            uint32_t slot = sc->assign[k];
+            cs_lm_t *lm = lm_write(fs, pt, slot);
+            if (lm == NULL) {
+                slam->counters.numeric_failures++;
+                continue;
+            }
+            if (!cs_lm_update(p, &x, &obs[k], lm)) {
+                slam->counters.numeric_failures++;
+            }
+            cs_lm_hit(p, lm, obs[k].tag);
+            fs->hit_mark[slot] = mark;
+            slam->counters.associations++;
+        } else if (sc->fate[k] == CS_OBS_NEW) {
+            uint32_t slot = fs->new_slot[k];
+            if (slot == CS_SLOT_FAILED) {
+                continue;
+            }
+            if (slot == CS_SLOT_NONE) {
+                slot = slot_alloc(fs);
+                if (slot == CS_SLOT_NONE) {
+                    fs->new_slot[k] = CS_SLOT_FAILED;
+                    slam->counters.landmark_capacity_overflow++;
+                    continue;
+                }
+                fs->new_slot[k] = slot;
+                double mx, my, cov[2][2];
+                cs_lm_from_obs(p, &x, &obs[k], &mx, &my, cov);
+                cs_grid_insert(&fs->grid, slot, mx, my);
+                slam->counters.landmarks_created++;
+            }
+            cs_lm_t *lm = lm_write(fs, pt, slot);
+            if (lm == NULL) {
+                slam->counters.numeric_failures++;
+                continue;
+            }
+            double mx, my, cov[2][2];
+            cs_lm_from_obs(p, &x, &obs[k], &mx, &my, cov);
+            cs_lm_found(p, lm, mx, my, cov, obs[k].tag);
+            fs->hit_mark[slot] = mark;
+        } else {
+            slam->counters.ambiguous_ignored++;
+        }
+    }
+
+    /* Life-cycle: landmarks that should have been seen from here and were not. */
+    for (uint32_t v = 0; v < fs->n_visible; v++) {
+        uint32_t slot = fs->visible[v];
+        if (fs->hit_mark[slot] == mark) {
+            continue;
+        }
+        const cs_lm_t *lm = lm_get(fs, pt, slot);
+        if (lm == NULL || !cs_lm_visible(p, &x, lm->mx_m, lm->my_m)) {
+            continue;
+        }
+        cs_lm_t *w = lm_write(fs, pt, slot);
+        if (w == NULL) {
+            slam->counters.numeric_failures++;
+            continue;
+        }
+        if (cs_lm_missed(p, w)) {
+            w->flags = 0;
+            gc_enqueue(fs, slot);
+        }
+    }
+}
+
+void cs_resample_systematic(const double *w, uint32_t n, double u01, uint32_t *idx) {
+    double step = 1.0 / (double)n;
+    double u = u01 * step;
+    double cum = w[0];
+    uint32_t j = 0;
+    for (uint32_t i = 0; i < n; i++) {
+        double target = u + (double)i * step;
+        while (target > cum && j + 1 < n) {
+            j++;
+            cum += w[j];
+        }
+        idx[i] = j;
+    }
+}
+
+static void resample(cs_slam_t *slam) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    uint32_t n = fs->n_particles;
+    cs_particle_t *src = fs->parts[fs->cur];
+    cs_particle_t *dst = fs->parts[1u - fs->cur];
+    uint32_t *idx = fs->resample_idx;
+    cs_resample_systematic(fs->weights, n, cs_rng_uniform(&slam->rng), idx);
+    uint32_t new_best = CS_SLOT_NONE;
+    for (uint32_t i = 0; i < n; i++) {
+        uint32_t j = idx[i];
+        dst[i] = src[j];
+        dst[i].log_w = 0.0;
+        for (uint32_t b = 0; b < fs->hi_block; b++) {
+            if (dst[i].block[b] != CS_SLOT_NONE) {
+                fs->refcount[dst[i].block[b]]++;
+            }
+        }
+        if (j == fs->best && new_best == CS_SLOT_NONE) {
+            new_best = i;
+        }
+    }
+    for (uint32_t i = 0; i < n; i++) {
+        for (uint32_t b = 0; b < fs->hi_block; b++) {
+            block_release(fs, src[i].block[b]);
+            src[i].block[b] = CS_SLOT_NONE;
+        }
+    }
+    fs->cur = 1u - fs->cur;
+    fs->best = (new_best == CS_SLOT_NONE) ? 0 : new_best;
+    for (uint32_t i = 0; i < n; i++) {
+        fs->weights[i] = 1.0 / (double)n;
+    }
+    slam->counters.resamples++;
+}
+
+static void estimate(cs_slam_t *slam) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    const cs_particle_t *pt = live_c(fs);
+    double mx = 0.0, my = 0.0, ms = 0.0, mc = 0.0;
+    for (uint32_t i = 0; i < fs->n_particles; i++) {
+        double w = fs->weights[i], s, c;
+        mx += w * pt[i].pose.x_m;
+        my += w * pt[i].pose.y_m;
+        cs_sincos(pt[i].pose.yaw_rad, &s, &c);
+        ms += w * s;
+        mc += w * c;
+    }
+    cs_pose_estimate_t *e = &slam->estimate;
+    e->pose.x_m = mx;
+    e->pose.y_m = my;
+    e->pose.yaw_rad = cs_atan2(ms, mc);
+    double cov[3][3] = {{0}};
+    for (uint32_t i = 0; i < fs->n_particles; i++) {
+        double w = fs->weights[i];
+        double d[3] = {pt[i].pose.x_m - mx, pt[i].pose.y_m - my, cs_wrap_pi(pt[i].pose.yaw_rad - e->pose.yaw_rad)};
+        for (int a = 0; a < 3; a++) {
+            for (int b = 0; b < 3; b++) {
+                cov[a][b] += w * d[a] * d[b];
+            }
+        }
+    }
+    memcpy(e->cov, cov, sizeof cov);
+}
+
+void cs_fs_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *obs, uint32_t n_obs) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    const cs_params_t *p = &slam->params;
+    uint32_t n = fs->n_particles;
+    cs_particle_t *pt = live(fs);
+
+    /* Candidates and the visible set come from the grid once per frame, around the mean predicted
+     * pose; each particle then judges them from its own pose. */
+    cs_pose_t mean = cs_pose_apply(slam->estimate.pose, motion);
+    double s, c;
+    cs_sincos(mean.yaw_rad, &s, &c);
+    bool overflow;
+    for (uint32_t k = 0; k < n_obs; k++) {
+        double wx = mean.x_m + c * obs[k].x_m - s * obs[k].y_m;
+        double wy = mean.y_m + s * obs[k].x_m + c * obs[k].y_m;
+        fs->n_cand[k] =
+            cs_grid_query(&fs->grid, wx, wy, p->assoc_search_radius_m, fs->cand[k], CS_MAX_CANDIDATES, &overflow);
+        fs->new_slot[k] = CS_SLOT_NONE;
+    }
+    fs->n_visible = cs_grid_query(&fs->grid, mean.x_m, mean.y_m,
+                                  p->obs_max_range_m * p->lm_visible_margin + p->assoc_search_radius_m, fs->visible,
+                                  CS_MAX_VISIBLE, &overflow);
+
+    for (uint32_t i = 0; i < n; i++) {
+        update_particle(slam, &pt[i], motion, obs, n_obs);
+    }
+
+    /* Normalise the weights (in log space first, so a long run cannot underflow). */
+    double max_lw = -INFINITY;
+    for (uint32_t i = 0; i < n; i++) {
+        if (pt[i].log_w > max_lw) {
+            max_lw = pt[i].log_w;
+        }
+    }
+    double sum = 0.0;
+    for (uint32_t i = 0; i < n; i++) {
+        pt[i].log_w -= max_lw;
+        fs->weights[i] = cs_exp(pt[i].log_w);
+        sum += fs->weights[i];
+    }
+    double sum_sq = 0.0;
+    uint32_t best = 0;
+    for (uint32_t i = 0; i < n; i++) {
+        fs->weights[i] /= sum;
+        sum_sq += fs->weights[i] * fs->weights[i];
+        if (fs->weights[i] > fs->weights[best]) {
+            best = i;
+        }
+    }
+    fs->best = best;
+    fs->neff = 1.0 / sum_sq;
+    estimate(slam);
+
+    /* The grid keeps each slot where the best particle believes it. */
+    for (uint32_t k = 0; k < n_obs; k++) {
+        for (uint32_t j = 0; j <= fs->n_cand[k]; j++) {
+            uint32_t slot = (j < fs->n_cand[k]) ? fs->cand[k][j] : fs->new_slot[k];
+            if (slot >= CS_MAX_LANDMARKS) {
+                continue;
+            }
+            const cs_lm_t *lm = lm_get(fs, &pt[best], slot);
+            if (lm != NULL) {
+                cs_grid_move(&fs->grid, slot, lm->mx_m, lm->my_m);
+            }
+        }
+    }
+
+    if (fs->neff < p->resample_neff_ratio * (double)n) {
+        resample(slam);
+    }
+    gc_step(slam);
+}
+
+bool cs_fs_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out) {
+    const cs_fastslam_t *fs = &slam->u.fs;
+    if (slot >= CS_MAX_LANDMARKS || !fs->slots.used[slot]) {
+        return false;
+    }
+    const cs_lm_t *lm = lm_get(fs, &live_c(fs)[fs->best], slot);
+    if (lm == NULL) {
+        return false;
+    }
+    out->id = slot + (uint32_t)CS_MAX_LANDMARKS * fs->slots.gen[slot];
+    out->tag = cs_lm_tag(lm);
+    out->x_m = lm->mx_m;
+    out->y_m = lm->my_m;
+    out->cov_xx_m2 = lm->pxx_m2;
+    out->cov_xy_m2 = lm->pxy_m2;
+    out->cov_yy_m2 = lm->pyy_m2;
+    out->n_obs = lm->n_obs;
+    out->confirmed = (lm->flags & CS_LM_CONFIRMED) != 0;
+    return true;
+}

@@ -1,0 +1,23 @@
+/* The two filters behind cs_slam.h. Each update gets the motion since the last frame and the
+ * frame's prepared observations, and leaves slam->estimate set. */
+#ifndef CONESLAM_CS_FILTER_H
+#define CONESLAM_CS_FILTER_H
+
+#include "coneslam/cs_state.h"
+
+void cs_fs_init(cs_slam_t *slam, cs_pose_t start);
+void cs_fs_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *obs, uint32_t n_obs);
+/* The landmark in slot as the best particle holds it; false if that slot holds no landmark there. */
+bool cs_fs_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out);
+
+/* Low-variance (systematic) resampling: idx[i] is the particle that slot i copies, for normalised
+ * weights w and one uniform draw u01 in [0, 1). Particle j is copied floor(n w_j) or ceil(n w_j) times. */
+void cs_resample_systematic(const double *w, uint32_t n, double u01, uint32_t *idx);
+
+void cs_ekf_init(cs_slam_t *slam, cs_pose_t start);
+void cs_ekf_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *obs, uint32_t n_obs);
+bool cs_ekf_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out);
+
+#define CS_MAGIC 0x43534c4du /* "CSLM" */
+
+#endif

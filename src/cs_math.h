@@ -1,0 +1,66 @@
+/*
+ * coneslam deterministic math: the only transcendental functions the core may call.
+ *
+ * Contract: every function here gives the same bits for the same input on every IEEE 754 binary64
+ * machine (x86_64 SSE2, aarch64, ...), because it is built only from + - * /, sqrt, comparisons and
+ * exact integer/bit operations, evaluated in a fixed order: no libm transcendental (glibc's differ
+ * between architectures and pick FMA variants at run time), no long double, no FMA. That holds only
+ * when this file is compiled with -ffp-contract=off and without -ffast-math, in round-to-nearest,
+ * with subnormals not flushed to zero (the defaults; the core never changes them). A contraction
+ * into FMA would silently change bits, so tests/test_math.c pins a hash of the outputs.
+ *
+ * Accuracy: max error under 1 ulp on the measured domains (see tests/test_math.c, which prints the
+ * figures). Every NaN result is the one canonical quiet NaN (bits 0x7ff8000000000000), never a
+ * propagated payload, so even NaN bits match across machines.
+ *
+ * Pure functions: no state, no allocation, thread-safe and reentrant; loops are bounded.
+ */
+#ifndef CONESLAM_CS_MATH_H
+#define CONESLAM_CS_MATH_H
+
+/* Nearest doubles to pi, 2 pi, pi/2 (CS_TWO_PI and CS_HALF_PI are exactly 2x and 0.5x CS_PI). */
+#define CS_PI 3.14159265358979323846
+#define CS_TWO_PI 6.28318530717958647692
+#define CS_HALF_PI 1.57079632679489661923
+
+/*
+ * sin, cos, tan of x in radians. Accurate for every finite x: Cody-Waite reduction with pi/2 in
+ * four parts for |x| < 2^20, exact Payne-Hanek reduction (integer arithmetic on the bits of 2/pi)
+ * beyond. +-inf and NaN give NaN. tan is finite everywhere (no double is a pole of tan).
+ */
+double cs_sin(double x);
+double cs_cos(double x);
+double cs_tan(double x);
+/* Both at once, one reduction; the same bits as cs_sin and cs_cos. s and c must not be NULL. */
+void cs_sincos(double x, double *s, double *c);
+
+/* Angle of (x, y) in [-pi, pi], with the C99 Annex F special cases (signed zeros, infinities). */
+double cs_atan2(double y, double x);
+
+/* e^x: 0 below about -745.13 (through the subnormals), +inf above about 709.78. */
+double cs_exp(double x);
+
+/* Natural log: x < 0 or NaN -> NaN, +-0 -> -inf, +inf -> +inf; subnormal x handled exactly. */
+double cs_log(double x);
+
+/*
+ * sqrt(x). Calls sqrt(), which is allowed: IEEE 754 requires it correctly rounded, so every
+ * conforming machine returns the same bits (it compiles to sqrtsd / fsqrt). Only NaN results are
+ * canonicalised here (x86 and aarch64 give sqrt(-1) different NaN sign bits).
+ */
+double cs_sqrt(double x);
+
+/*
+ * a wrapped into (-pi, pi]: the result r satisfies -CS_PI < r <= CS_PI, and an angle landing on
+ * -CS_PI is returned as +CS_PI. Exact identity for |a| < CS_PI; within 0.5 ulp plus ~1e-30 rad of
+ * the true wrapped angle for every finite a (same reduction as cs_sin). +-inf and NaN give NaN.
+ */
+double cs_wrap_pi(double a);
+
+/*
+ * sqrt(x*x + y*y), plain: no scaling, so it overflows for |x| or |y| above ~1e154 and loses
+ * precision below ~1e-154. Our magnitudes (metres, m/s, radians) are nowhere near either.
+ */
+double cs_hypot2(double x, double y);
+
+#endif

@@ -1,0 +1,173 @@
+/* The parameter table: defaults, units and ranges of every cs_params_t field, in one place. */
+#include "coneslam/cs_params.h"
+
+#include <stdio.h>
+#include <string.h>
+
+#define P_D(sec, field, unit, def, lo, hi, doc) \
+    {#field, sec, unit, doc, CS_PARAM_DOUBLE, offsetof(cs_params_t, field), def, lo, hi}
+#define P_U(sec, field, unit, def, lo, hi, doc) \
+    {#field, sec, unit, doc, CS_PARAM_U32, offsetof(cs_params_t, field), def, lo, hi}
+#define P_I(sec, field, unit, def, lo, hi, doc) \
+    {#field, sec, unit, doc, CS_PARAM_I64, offsetof(cs_params_t, field), def, lo, hi}
+
+static const cs_param_info_t k_table[] = {
+    P_D("vehicle", wheelbase_m, "m", 1.530, 0.5, 5.0, "rear axle to front axle (ADS-DV: 1.530 m)"),
+    P_D("vehicle", wheel_radius_m, "m", 0.253, 0.05, 1.0, "rolling radius; wheel rad/s times this is m/s"),
+    P_D("vehicle", track_width_m, "m", 1.201, 0.3, 3.0, "left to right wheel centre (ADS-DV: 1.201 m)"),
+
+    P_D("motion", odom_max_speed_mps, "m/s", 40.0, 1.0, 150.0, "a wheel speed above this is rejected"),
+    P_D("motion", odom_max_steer_rad, "rad", 0.6, 0.05, 1.5, "a road-wheel angle beyond this is rejected"),
+    P_D("motion", noise_along_per_m, "m/m", 0.03, 0.0, 1.0, "sigma along track per metre driven"),
+    P_D("motion", noise_cross_per_m, "m/m", 0.01, 0.0, 1.0, "sigma across track per metre driven"),
+    P_D("motion", noise_yaw_per_m, "rad/m", 0.005, 0.0, 1.0, "sigma heading per metre driven"),
+    P_D("motion", noise_yaw_per_rad, "rad/rad", 0.05, 0.0, 1.0, "sigma heading per radian turned"),
+    P_D("motion", noise_floor_m, "m", 0.002, 0.0, 1.0, "sigma added to x and y each prediction"),
+    P_D("motion", noise_floor_rad, "rad", 0.0005, 0.0, 0.5, "sigma added to heading each prediction"),
+    P_D("motion", steer_sigma_rad, "rad", 0.005, 1e-5, 0.5, "steering sigma; weights the kinematic yaw rate"),
+    P_D("motion", yaw_rate_sigma_radps, "rad/s", 0.01, 1e-5, 1.0, "gyro sigma; weights a measured yaw rate"),
+
+    P_I("sync", sync_max_extrapolation_us, "us", 100000.0, 0.0, 2000000.0,
+        "a frame may lead the newest odometry by at most this"),
+
+    P_D("perception", obs_sigma_range_m, "m", 0.1, 1e-4, 5.0, "range sigma of a detection"),
+    P_D("perception", obs_sigma_bearing_rad, "rad", 0.1, 1e-5, 1.0, "bearing sigma of a detection"),
+    P_D("perception", obs_min_range_m, "m", 0.5, 0.05, 10.0, "closer detections are rejected"),
+    P_D("perception", obs_max_range_m, "m", 20.0, 1.0, 200.0, "farther detections are rejected"),
+    P_D("perception", obs_fov_rad, "rad", 2.0, 0.1, 6.2832, "full horizontal field of view"),
+
+    P_D("association", assoc_gate_chi2, "1", 9.21, 0.1, 1000.0,
+        "Mahalanobis^2 under which an observation updates a landmark (9.21: 99 %, 2 dof)"),
+    P_D("association", new_landmark_chi2, "1", 25.0, 0.1, 10000.0,
+        "Mahalanobis^2 over which, to every landmark, an observation founds a new one"),
+    P_D("association", assoc_search_radius_m, "m", 3.0, 0.1, 50.0, "radius searched for candidates"),
+    P_D("association", grid_cell_m, "m", 2.0, 0.1, 100.0, "spatial hash cell edge"),
+
+    P_U("lifecycle", lm_confirm_obs, "1", 3.0, 1.0, 1000.0, "observations that confirm a landmark"),
+    P_U("lifecycle", lm_tentative_max_misses, "1", 3.0, 1.0, 1000.0,
+        "misses while visible that remove a tentative landmark"),
+    P_U("lifecycle", lm_confirmed_max_misses, "1", 15.0, 1.0, 100000.0,
+        "misses in a row while visible that remove a confirmed landmark"),
+    P_D("lifecycle", lm_visible_margin, "1", 0.8, 0.1, 1.0,
+        "fraction of max range and FOV inside which a landmark counts as visible"),
+
+    P_U("fastslam", n_particles, "1", 100.0, 1.0, (double)CS_MAX_PARTICLES, "particles"),
+    P_D("fastslam", resample_neff_ratio, "1", 0.5, 0.0, 1.0, "resample when N_eff < ratio * particles"),
+    P_D("fastslam", new_landmark_log_weight, "1", -6.0, -1000.0, 0.0,
+        "log-likelihood credited to an observation that founds a landmark"),
+
+    P_U("ekf", ekf_max_landmarks, "1", (double)CS_EKF_MAX_LANDMARKS, 1.0, (double)CS_EKF_MAX_LANDMARKS,
+        "landmarks in the joint state"),
+
+    P_D("map", map_update_threshold_m, "m", 0.05, 0.0, 10.0, "movement after which a landmark is UPDATED"),
+};
+
+const cs_param_info_t *cs_params_table(uint32_t *count) {
+    if (count != NULL) {
+        *count = (uint32_t)(sizeof k_table / sizeof k_table[0]);
+    }
+    return k_table;
+}
+
+const cs_param_info_t *cs_params_find(const char *name) {
+    if (name == NULL) {
+        return NULL;
+    }
+    for (size_t i = 0; i < sizeof k_table / sizeof k_table[0]; i++) {
+        if (strcmp(k_table[i].name, name) == 0) {
+            return &k_table[i];
+        }
+    }
+    return NULL;
+}
+
+double cs_params_get(const cs_params_t *params, const cs_param_info_t *info) {
+    const unsigned char *base = (const unsigned char *)params + info->offset;
+    switch (info->type) {
+    case CS_PARAM_U32: {
+        uint32_t v;
+        memcpy(&v, base, sizeof v);
+        return (double)v;
+    }
+    case CS_PARAM_I64: {
+        int64_t v;
+        memcpy(&v, base, sizeof v);
+        return (double)v;
+    }
+    case CS_PARAM_DOUBLE:
+    default: {
+        double v;
+        memcpy(&v, base, sizeof v);
+        return v;
+    }
+    }
+}
+
+void cs_params_set(cs_params_t *params, const cs_param_info_t *info, double value) {
+    unsigned char *base = (unsigned char *)params + info->offset;
+    switch (info->type) {
+    case CS_PARAM_U32: {
+        uint32_t v = (value <= 0.0) ? 0u : (value >= 4294967295.0) ? UINT32_MAX : (uint32_t)value;
+        memcpy(base, &v, sizeof v);
+        break;
+    }
+    case CS_PARAM_I64: {
+        int64_t v = (int64_t)value;
+        memcpy(base, &v, sizeof v);
+        break;
+    }
+    case CS_PARAM_DOUBLE:
+    default:
+        memcpy(base, &value, sizeof value);
+        break;
+    }
+}
+
+void cs_params_default(cs_params_t *params) {
+    if (params == NULL) {
+        return;
+    }
+    memset(params, 0, sizeof *params);
+    for (size_t i = 0; i < sizeof k_table / sizeof k_table[0]; i++) {
+        cs_params_set(params, &k_table[i], k_table[i].def);
+    }
+}
+
+cs_status_t cs_params_check(const cs_params_t *params, const cs_param_info_t **bad, char *msg, size_t msg_len) {
+    if (bad != NULL) {
+        *bad = NULL;
+    }
+    if (params == NULL) {
+        return CS_E_ARG;
+    }
+    for (size_t i = 0; i < sizeof k_table / sizeof k_table[0]; i++) {
+        const cs_param_info_t *info = &k_table[i];
+        double v = cs_params_get(params, info);
+        /* The negated comparison also rejects NaN. */
+        if (!(v >= info->min && v <= info->max)) {
+            if (bad != NULL) {
+                *bad = info;
+            }
+            if (msg != NULL && msg_len > 0) {
+                snprintf(msg, msg_len, "%s.%s = %.9g is out of range [%.9g, %.9g] %s", info->section, info->name, v,
+                         info->min, info->max, info->unit);
+            }
+            return CS_E_PARAM;
+        }
+    }
+    if (params->new_landmark_chi2 < params->assoc_gate_chi2) {
+        if (msg != NULL && msg_len > 0) {
+            snprintf(msg, msg_len, "association.new_landmark_chi2 = %.9g must be >= association.assoc_gate_chi2 = %.9g",
+                     params->new_landmark_chi2, params->assoc_gate_chi2);
+        }
+        return CS_E_PARAM;
+    }
+    if (params->obs_max_range_m <= params->obs_min_range_m) {
+        if (msg != NULL && msg_len > 0) {
+            snprintf(msg, msg_len, "perception.obs_max_range_m = %.9g must be > perception.obs_min_range_m = %.9g",
+                     params->obs_max_range_m, params->obs_min_range_m);
+        }
+        return CS_E_PARAM;
+    }
+    return CS_OK;
+}

@@ -1,0 +1,147 @@
+#include "cs_sync.h"
+
+#include "cs_motion.h"
+
+static const cs_odom_entry_t *entry(const cs_sync_t *s, uint32_t i) {
+    return &s->ring[(s->head + i) % CS_ODOM_RING_LEN];
+}
+
+void cs_sync_init(cs_sync_t *sync) {
+    sync->head = 0;
+    sync->count = 0;
+    sync->have_base = false;
+    sync->base_us = 0;
+    cs_motion_identity(&sync->pending);
+    sync->have_frame = false;
+    sync->last_frame_us = 0;
+}
+
+/* Speed, steer and yaw rate at time t: linear between the samples that straddle t, the first before
+ * the history, the newest after it. */
+static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *steer, double *rate, bool *has_rate) {
+    const cs_odom_entry_t *first = entry(s, 0);
+    const cs_odom_entry_t *last = entry(s, s->count - 1);
+    const cs_odom_entry_t *a = first, *b = first;
+    if (t >= last->stamp_us) {
+        a = b = last;
+    } else if (t > first->stamp_us) {
+        for (uint32_t i = 1; i < s->count; i++) {
+            b = entry(s, i);
+            if (b->stamp_us > t) {
+                a = entry(s, i - 1);
+                break;
+            }
+        }
+    }
+    if (a == b) {
+        *v = a->speed_mps;
+        *steer = a->steer_rad;
+        *rate = a->yaw_rate_radps;
+        *has_rate = a->has_yaw_rate;
+        return;
+    }
+    double f = (double)(t - a->stamp_us) / (double)(b->stamp_us - a->stamp_us);
+    *v = a->speed_mps + f * (b->speed_mps - a->speed_mps);
+    *steer = a->steer_rad + f * (b->steer_rad - a->steer_rad);
+    *has_rate = a->has_yaw_rate && b->has_yaw_rate;
+    *rate = *has_rate ? a->yaw_rate_radps + f * (b->yaw_rate_radps - a->yaw_rate_radps) : 0.0;
+}
+
+/* One piece [t0, t1] with the controls at its midpoint: for controls linear in time the midpoint
+ * value is the exact average over the piece. */
+static void integrate_piece(const cs_sync_t *s, const cs_params_t *p, cs_time_us_t t0, cs_time_us_t t1,
+                            cs_motion_t *acc) {
+    if (t1 <= t0) {
+        return;
+    }
+    double v, steer, rate;
+    bool has_rate;
+    cs_time_us_t mid = t0 + (t1 - t0) / 2;
+    controls_at(s, mid, &v, &steer, &rate, &has_rate);
+    double w = cs_motion_yaw_rate_radps(p, v, steer, has_rate, rate);
+    cs_motion_t seg;
+    cs_motion_arc(v, w, (double)(t1 - t0) * 1e-6, &seg);
+    cs_motion_compose(acc, &seg);
+}
+
+/* Motion from base_us to t through every sample stamp in between. */
+static void integrate(const cs_sync_t *s, const cs_params_t *p, cs_time_us_t t, cs_motion_t *acc) {
+    cs_time_us_t from = s->base_us;
+    for (uint32_t i = 0; i < s->count && from < t; i++) {
+        cs_time_us_t st = entry(s, i)->stamp_us;
+        if (st <= from) {
+            continue;
+        }
+        cs_time_us_t to = st < t ? st : t;
+        integrate_piece(s, p, from, to, acc);
+        from = to;
+    }
+    integrate_piece(s, p, from, t, acc);
+}
+
+cs_status_t cs_sync_push(cs_sync_t *sync, const cs_params_t *p, const cs_odom_entry_t *e, bool *folded) {
+    *folded = false;
+    if (sync->count > 0 && e->stamp_us <= entry(sync, sync->count - 1)->stamp_us) {
+        return CS_E_STALE;
+    }
+    if (!sync->have_base) {
+        sync->have_base = true;
+        sync->base_us = e->stamp_us;
+    }
+    if (sync->count == CS_ODOM_RING_LEN) {
+        /* Fold [base, second-oldest stamp] into pending, then drop the oldest. */
+        cs_time_us_t to = entry(sync, 1)->stamp_us;
+        if (to > sync->base_us) {
+            integrate(sync, p, to, &sync->pending);
+            sync->base_us = to;
+        }
+        sync->head = (sync->head + 1) % CS_ODOM_RING_LEN;
+        sync->count--;
+        *folded = true;
+    }
+    sync->ring[(sync->head + sync->count) % CS_ODOM_RING_LEN] = *e;
+    sync->count++;
+    return CS_OK;
+}
+
+cs_status_t cs_sync_check_frame(const cs_sync_t *sync, const cs_params_t *p, cs_time_us_t t_us) {
+    if (sync->count == 0) {
+        return CS_E_NO_ODOM;
+    }
+    if (sync->have_frame && t_us <= sync->last_frame_us) {
+        return CS_E_STALE;
+    }
+    if (t_us < sync->base_us) {
+        return CS_E_STALE; /* before the odometry history we still hold */
+    }
+    if (t_us > entry(sync, sync->count - 1)->stamp_us + p->sync_max_extrapolation_us) {
+        return CS_E_FUTURE;
+    }
+    return CS_OK;
+}
+
+void cs_sync_advance(cs_sync_t *sync, const cs_params_t *p, cs_time_us_t t_us, cs_motion_t *out, bool *extrapolated) {
+    *out = sync->pending;
+    integrate(sync, p, t_us, out);
+    *extrapolated = t_us > entry(sync, sync->count - 1)->stamp_us;
+    cs_motion_identity(&sync->pending);
+    sync->base_us = t_us;
+    sync->have_frame = true;
+    sync->last_frame_us = t_us;
+    /* Keep the newest sample at or before t (it interpolates the next piece); drop older ones. */
+    while (sync->count > 1 && entry(sync, 1)->stamp_us <= t_us) {
+        sync->head = (sync->head + 1) % CS_ODOM_RING_LEN;
+        sync->count--;
+    }
+}
+
+void cs_sync_peek_newest(const cs_sync_t *sync, const cs_params_t *p, cs_motion_t *out) {
+    *out = sync->pending;
+    if (sync->count == 0) {
+        return;
+    }
+    cs_time_us_t newest = entry(sync, sync->count - 1)->stamp_us;
+    if (newest > sync->base_us) {
+        integrate(sync, p, newest, out);
+    }
+}
