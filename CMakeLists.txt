@@ -27,25 +27,34 @@ endif()
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 
 # ---- core: pure C11 + the Eigen shim -------------------------------------------------------------
-add_library(coneslam_core STATIC
-  src/cs_math.c
-  src/cs_rng.c
-  src/cs_params.c
-  src/cs_motion.c
-  src/cs_sync.c
-  src/cs_grid.c
-  src/cs_assoc.c
-  src/cs_fastslam.c
-  src/cs_ekf.c
-  src/cs_ekf_shim.cpp
-  src/cs_slam.c)
-target_include_directories(coneslam_core PUBLIC include PRIVATE src)
-target_compile_options(coneslam_core PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS}
-  $<$<COMPILE_LANGUAGE:CXX>:-fno-exceptions -fno-rtti>)
-target_compile_definitions(coneslam_core PRIVATE
-  $<$<COMPILE_LANGUAGE:CXX>:EIGEN_NO_MALLOC EIGEN_DONT_VECTORIZE EIGEN_MAX_ALIGN_BYTES=0 EIGEN_NO_DEBUG>)
-target_link_libraries(coneslam_core PRIVATE Eigen3::Eigen)
-set_target_properties(coneslam_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
+set(CS_CORE_SOURCES
+  ${PROJECT_SOURCE_DIR}/src/cs_math.c
+  ${PROJECT_SOURCE_DIR}/src/cs_rng.c
+  ${PROJECT_SOURCE_DIR}/src/cs_params.c
+  ${PROJECT_SOURCE_DIR}/src/cs_motion.c
+  ${PROJECT_SOURCE_DIR}/src/cs_sync.c
+  ${PROJECT_SOURCE_DIR}/src/cs_grid.c
+  ${PROJECT_SOURCE_DIR}/src/cs_assoc.c
+  ${PROJECT_SOURCE_DIR}/src/cs_fastslam.c
+  ${PROJECT_SOURCE_DIR}/src/cs_ekf.c
+  ${PROJECT_SOURCE_DIR}/src/cs_ekf_shim.cpp
+  ${PROJECT_SOURCE_DIR}/src/cs_slam.c)
+
+# cs_core_library(NAME [DEFINE ...]): the core, optionally with capacities overridden (tests build a
+# small-capacity variant to drive every overflow path).
+function(cs_core_library name)
+  add_library(${name} STATIC ${CS_CORE_SOURCES})
+  target_include_directories(${name} PUBLIC ${PROJECT_SOURCE_DIR}/include PRIVATE ${PROJECT_SOURCE_DIR}/src)
+  target_compile_definitions(${name} PUBLIC ${ARGN})
+  target_compile_options(${name} PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS}
+    $<$<COMPILE_LANGUAGE:CXX>:-fno-exceptions -fno-rtti>)
+  target_compile_definitions(${name} PRIVATE
+    $<$<COMPILE_LANGUAGE:CXX>:EIGEN_NO_MALLOC EIGEN_DONT_VECTORIZE EIGEN_MAX_ALIGN_BYTES=0>)
+  target_link_libraries(${name} PRIVATE Eigen3::Eigen)
+  set_target_properties(${name} PROPERTIES POSITION_INDEPENDENT_CODE ON)
+endfunction()
+
+cs_core_library(coneslam_core)
 
 if(CS_BUILD_FIRMWARE)
   add_subdirectory(firmware)

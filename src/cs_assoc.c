@@ -140,15 +140,32 @@ void cs_assoc_solve(const cs_params_t *p, cs_assoc_pair_t *pairs, uint32_t n_pai
     }
 }
 
-bool cs_lm_visible(const cs_params_t *p, const cs_pose_t *pose, double mx_m, double my_m) {
-    double dx = mx_m - pose->x_m, dy = my_m - pose->y_m;
-    double r = cs_hypot2(dx, dy);
+void cs_vis_init(const cs_params_t *p, const cs_pose_t *pose, cs_vis_t *vis) {
     double m = p->lm_visible_margin;
-    if (r > p->obs_max_range_m * m || r < p->obs_min_range_m / m) {
+    vis->x_m = pose->x_m;
+    vis->y_m = pose->y_m;
+    cs_sincos(pose->yaw_rad, &vis->sin_yaw, &vis->cos_yaw);
+    vis->min_range_m = p->obs_min_range_m / m;
+    vis->max_range_m = p->obs_max_range_m * m;
+    double half = 0.5 * p->obs_fov_rad * m;
+    vis->cos_half_fov = half >= CS_PI ? -2.0 : cs_cos(half);
+}
+
+bool cs_vis_test(const cs_vis_t *vis, double mx_m, double my_m) {
+    double dx = mx_m - vis->x_m, dy = my_m - vis->y_m;
+    double r = cs_hypot2(dx, dy);
+    if (r > vis->max_range_m || r < vis->min_range_m) {
         return false;
     }
-    double b = cs_wrap_pi(cs_atan2(dy, dx) - pose->yaw_rad);
-    return fabs(b) < 0.5 * p->obs_fov_rad * m;
+    /* Inside the field of view iff the angle to the heading is under half of it: cos compare. */
+    double forward = vis->cos_yaw * dx + vis->sin_yaw * dy;
+    return forward > r * vis->cos_half_fov;
+}
+
+bool cs_lm_visible(const cs_params_t *p, const cs_pose_t *pose, double mx_m, double my_m) {
+    cs_vis_t vis;
+    cs_vis_init(p, pose, &vis);
+    return cs_vis_test(&vis, mx_m, my_m);
 }
 
 void cs_lm_hit(const cs_params_t *p, cs_lm_t *lm, cs_tag_t tag) {

@@ -35,6 +35,14 @@ void cs_assoc_solve(const cs_params_t *p, cs_assoc_pair_t *pairs, uint32_t n_pai
  * range limits and of the field of view. */
 bool cs_lm_visible(const cs_params_t *p, const cs_pose_t *pose, double mx_m, double my_m);
 
+/* Visibility from one pose, precomputed so that each test is a few multiplications. */
+typedef struct {
+    double x_m, y_m, cos_yaw, sin_yaw;
+    double min_range_m, max_range_m, cos_half_fov;
+} cs_vis_t;
+void cs_vis_init(const cs_params_t *p, const cs_pose_t *pose, cs_vis_t *vis);
+bool cs_vis_test(const cs_vis_t *vis, double mx_m, double my_m);
+
 /* A landmark was associated with an observation of tag. */
 void cs_lm_hit(const cs_params_t *p, cs_lm_t *lm, cs_tag_t tag);
 /* Initialises a landmark from its first observation. */

@@ -247,13 +247,15 @@ void cs_ekf_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *o
 
     /* Life-cycle misses. Removal moves the last landmark into the freed rows, so look slots up. */
     pose = pose_of(e);
+    cs_vis_t vis;
+    cs_vis_init(p, &pose, &vis);
     for (uint32_t v = 0; v < e->n_visible; v++) {
         uint32_t index = e->index_of[e->visible[v]];
         if (index == CS_SLOT_NONE || e->hit_mark[index] == mark) {
             continue;
         }
         uint32_t row = row_of(index);
-        if (!cs_lm_visible(p, &pose, e->x[row], e->x[row + 1])) {
+        if (!cs_vis_test(&vis, e->x[row], e->x[row + 1])) {
             continue;
         }
         if (cs_lm_missed(p, &e->meta[index])) {

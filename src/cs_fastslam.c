@@ -18,6 +18,7 @@
 #include "cs_rng.h"
 
 #define CS_GC_PER_FRAME 8u
+#define LOG_2PI 1.8378770664093454836 /* log(2 pi): a literal, so no libm and the same bits everywhere */
 #define CS_SLOT_FAILED (CS_SLOT_NONE - 1u)
 
 static cs_particle_t *live(cs_fastslam_t *fs) {
@@ -185,27 +186,22 @@ void cs_fs_init(cs_slam_t *slam, cs_pose_t start) {
     cs_grid_init(&fs->grid, slam->params.grid_cell_m);
 }
 
-/* S = Hx Q Hx^T + Hm Pm Hm^T + R for a landmark seen from an uncertain pose. */
-static void innovation_cov(double hx[2][3], double q[3][3], double hm[2][2], const cs_lm_t *lm,
-                           double r[2][2], double s[2][2]) {
-    double pm[2][2] = {{lm->pxx_m2, lm->pxy_m2}, {lm->pxy_m2, lm->pyy_m2}};
+/* S = Hx Q Hx^T + Hm Pm Hm^T + R for a landmark seen from an uncertain pose (the hot loop of the
+ * filter: written out, symmetric by construction). */
+static void innovation_cov(double hx[2][3], double q[3][3], double hm[2][2], const cs_lm_t *lm, double r[2][2],
+                           double s[2][2]) {
+    double t[2][3];
     for (int i = 0; i < 2; i++) {
-        for (int j = 0; j < 2; j++) {
-            double v = r[i][j];
-            for (int a = 0; a < 3; a++) {
-                for (int b = 0; b < 3; b++) {
-                    v += hx[i][a] * q[a][b] * hx[j][b];
-                }
-            }
-            for (int a = 0; a < 2; a++) {
-                for (int b = 0; b < 2; b++) {
-                    v += hm[i][a] * pm[a][b] * hm[j][b];
-                }
-            }
-            s[i][j] = v;
+        for (int b = 0; b < 3; b++) {
+            t[i][b] = hx[i][0] * q[0][b] + hx[i][1] * q[1][b] + hx[i][2] * q[2][b];
         }
     }
-    s[0][1] = s[1][0] = 0.5 * (s[0][1] + s[1][0]);
+    double u0x = hm[0][0] * lm->pxx_m2 + hm[0][1] * lm->pxy_m2, u0y = hm[0][0] * lm->pxy_m2 + hm[0][1] * lm->pyy_m2;
+    double u1x = hm[1][0] * lm->pxx_m2 + hm[1][1] * lm->pxy_m2, u1y = hm[1][0] * lm->pxy_m2 + hm[1][1] * lm->pyy_m2;
+    s[0][0] = r[0][0] + t[0][0] * hx[0][0] + t[0][1] * hx[0][1] + t[0][2] * hx[0][2] + u0x * hm[0][0] + u0y * hm[0][1];
+    s[1][1] = r[1][1] + t[1][0] * hx[1][0] + t[1][1] * hx[1][1] + t[1][2] * hx[1][2] + u1x * hm[1][0] + u1y * hm[1][1];
+    s[0][1] = s[1][0] =
+        r[0][1] + t[0][0] * hx[1][0] + t[0][1] * hx[1][1] + t[0][2] * hx[1][2] + u0x * hm[1][0] + u0y * hm[1][1];
 }
 
 /* Draw from N(mu, sig) with a 3x3 Cholesky factor; a non-positive pivot contributes no noise. */
@@ -324,41 +320,52 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
                 sc->min_d2[k] = d2;
             }
             if (d2 < p->new_landmark_chi2) {
+                /* det > 0 was checked; its log is needed only if this pair wins. */
+                double det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
                 sc->pairs[n_pairs].obs = k;
                 sc->pairs[n_pairs].slot = slot;
                 sc->pairs[n_pairs].d2 = d2;
+                sc->pairs[n_pairs].det = det;
                 n_pairs++;
             }
         }
     }
     cs_assoc_solve(p, sc->pairs, n_pairs, n_obs, sc->min_d2, sc->assign, sc->fate);
 
-    /* Importance weight at the predicted pose, and the proposal refined by each observation. */
+    /* Importance weight at the predicted pose (from the association's own innovations), and the
+     * proposal refined by each matched observation in turn. */
+    double log_w = 0.0;
+    double det_product = 1.0;
+    uint32_t n_dets = 0;
+    for (uint32_t i = 0; i < n_pairs; i++) {
+        const cs_assoc_pair_t *pr = &sc->pairs[i];
+        if (sc->fate[pr->obs] != CS_OBS_MATCHED || sc->assign[pr->obs] != pr->slot) {
+            continue;
+        }
+        log_w += -0.5 * pr->d2 - LOG_2PI;
+        /* Multiply the determinants, taking a log every few (one log per 8 instead of per pair). */
+        det_product *= pr->det;
+        if (++n_dets == 8) {
+            log_w -= 0.5 * cs_log(det_product);
+            det_product = 1.0;
+            n_dets = 0;
+        }
+    }
+    if (n_dets > 0) {
+        log_w -= 0.5 * cs_log(det_product);
+    }
     double mu[3] = {pred.x_m, pred.y_m, pred.yaw_rad};
     double sig[3][3];
     memcpy(sig, q, sizeof sig);
-    double log_w = 0.0;
     for (uint32_t k = 0; k < n_obs; k++) {
         if (sc->fate[k] == CS_OBS_NEW) {
             log_w += p->new_landmark_log_weight;
-            continue;
+        } else if (sc->fate[k] == CS_OBS_MATCHED) {
+            const cs_lm_t *lm = lm_get(fs, pt, sc->assign[k]);
+            if (lm != NULL) {
+                refine_proposal(p, &obs[k], lm, mu, sig);
+            }
         }
-        if (sc->fate[k] != CS_OBS_MATCHED) {
-            continue;
-        }
-        const cs_lm_t *lm = lm_get(fs, pt, sc->assign[k]);
-        double zr, zb, hx[2][3], hm[2][2], r[2][2], s[2][2];
-        if (lm == NULL || !cs_obs_predict(&pred, lm->mx_m, lm->my_m, &zr, &zb, hx, hm)) {
-            continue;
-        }
-        cs_obs_noise(p, obs[k].range_m, r);
-        innovation_cov(hx, q, hm, lm, r, s);
-        double nu[2] = {obs[k].range_m - zr, cs_wrap_pi(obs[k].bearing_rad - zb)};
-        double d2, log_det;
-        if (cs_mahalanobis2(s, nu, &d2, &log_det)) {
-            log_w += -0.5 * d2 - 0.5 * log_det - cs_log(CS_TWO_PI);
-        }
-        refine_proposal(p, &obs[k], lm, mu, sig);
     }
     cs_pose_t x = sample_pose(&slam->rng, mu, sig);
     pt->pose = x;
@@ -420,13 +427,15 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
     }
 
     /* Life-cycle: landmarks that should have been seen from here and were not. */
+    cs_vis_t vis;
+    cs_vis_init(p, &x, &vis);
     for (uint32_t v = 0; v < fs->n_visible; v++) {
         uint32_t slot = fs->visible[v];
         if (fs->hit_mark[slot] == mark) {
             continue;
         }
         const cs_lm_t *lm = lm_get(fs, pt, slot);
-        if (lm == NULL || !cs_lm_visible(p, &x, lm->mx_m, lm->my_m)) {
+        if (lm == NULL || !cs_vis_test(&vis, lm->mx_m, lm->my_m)) {
             continue;
         }
         cs_lm_t *w = lm_write(fs, pt, slot);

@@ -9,8 +9,9 @@
  * with subnormals not flushed to zero (the defaults; the core never changes them). A contraction
  * into FMA would silently change bits, so tests/test_math.c pins a hash of the outputs.
  *
- * Accuracy: max error under 1 ulp on the measured domains (see tests/test_math.c, which prints the
- * figures). Every NaN result is the one canonical quiet NaN (bits 0x7ff8000000000000), never a
+ * Accuracy: max error under 1 ulp against a correctly rounded result on every domain measured
+ * (tests/test_math.c prints the figures; sin/cos ~0.8, tan ~0.93, exp ~0.75, log ~0.64, atan2
+ * ~0.66 ulp worst over tens of millions of points). Every NaN result is the one canonical quiet NaN (bits 0x7ff8000000000000), never a
  * propagated payload, so even NaN bits match across machines.
  *
  * Pure functions: no state, no allocation, thread-safe and reentrant; loops are bounded.
@@ -51,9 +52,11 @@ double cs_log(double x);
 double cs_sqrt(double x);
 
 /*
- * a wrapped into (-pi, pi]: the result r satisfies -CS_PI < r <= CS_PI, and an angle landing on
- * -CS_PI is returned as +CS_PI. Exact identity for |a| < CS_PI; within 0.5 ulp plus ~1e-30 rad of
- * the true wrapped angle for every finite a (same reduction as cs_sin). +-inf and NaN give NaN.
+ * a wrapped into (-pi, pi]: the result r satisfies -CS_PI < r <= CS_PI. Exact identity for
+ * |a| <= CS_PI, except -CS_PI, returned as +CS_PI. For any other finite a (same reduction as cs_sin,
+ * any magnitude) the true wrapped angle is rounded once; when that rounding lands on -CS_PI the
+ * result is +CS_PI instead, which is the same angle to within 2.5e-16 rad. Idempotent.
+ * +-inf and NaN give NaN.
  */
 double cs_wrap_pi(double a);
 

@@ -51,7 +51,8 @@ static const cs_param_info_t k_table[] = {
     P_D("lifecycle", lm_visible_margin, "1", 0.8, 0.1, 1.0,
         "fraction of max range and FOV inside which a landmark counts as visible"),
 
-    P_U("fastslam", n_particles, "1", 100.0, 1.0, (double)CS_MAX_PARTICLES, "particles"),
+    P_U("fastslam", n_particles, "1", (CS_MAX_PARTICLES < 100 ? (double)CS_MAX_PARTICLES : 100.0), 1.0,
+        (double)CS_MAX_PARTICLES, "particles"),
     P_D("fastslam", resample_neff_ratio, "1", 0.5, 0.0, 1.0, "resample when N_eff < ratio * particles"),
     P_D("fastslam", new_landmark_log_weight, "1", -6.0, -1000.0, 0.0,
         "log-likelihood credited to an observation that founds a landmark"),

@@ -7,21 +7,38 @@ function(cs_add_test name)
   add_test(NAME ${name} COMMAND ${name})
 endfunction()
 
-# Synthetic scenes shared by the tests and the benchmark.
-add_library(cs_scene STATIC cs_scene.c)
-target_include_directories(cs_scene PUBLIC ${CMAKE_CURRENT_SOURCE_DIR} PRIVATE ${PROJECT_SOURCE_DIR}/src)
-target_compile_options(cs_scene PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
-target_link_libraries(cs_scene PUBLIC coneslam_core m)
+# Synthetic scenes shared by the tests and the benchmark, for a given core library.
+function(cs_scene_library name core)
+  add_library(${name} STATIC cs_scene.c)
+  target_include_directories(${name} PUBLIC ${CMAKE_CURRENT_SOURCE_DIR} PRIVATE ${PROJECT_SOURCE_DIR}/src)
+  target_compile_options(${name} PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+  target_link_libraries(${name} PUBLIC ${core} m)
+endfunction()
+cs_scene_library(cs_scene coneslam_core)
 
-if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/test_math.c)
-  cs_add_test(test_math)
-endif()
+cs_add_test(test_math)
 cs_add_test(test_motion)
 cs_add_test(test_sync)
 cs_add_test(test_assoc)
 cs_add_test(test_resample)
 cs_add_test(test_slam)
 target_link_libraries(test_slam PRIVATE cs_scene)
+
+# Zero heap calls from init to the end of a long run (the sanitizers own the allocator: skip there).
+if(NOT CS_SANITIZE)
+  cs_add_test(test_noheap)
+  target_link_libraries(test_noheap PRIVATE cs_scene)
+endif()
+
+# Every overflow path, against a core with tiny capacities.
+cs_core_library(coneslam_core_small CS_MAX_LANDMARKS=32 CS_EKF_MAX_LANDMARKS=16 CS_MAX_CONES_PER_FRAME=4
+  CS_MAX_PARTICLES=8 CS_ODOM_RING_LEN=8)
+cs_scene_library(cs_scene_small coneslam_core_small)
+add_executable(test_capacity test_capacity.c)
+target_include_directories(test_capacity PRIVATE ${PROJECT_SOURCE_DIR}/src ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_options(test_capacity PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+target_link_libraries(test_capacity PRIVATE cs_scene_small)
+add_test(NAME test_capacity COMMAND test_capacity)
 
 # The node's config file reader (firmware/); checks the shipped config/coneslam.ini against the defaults.
 if(TARGET coneslam_fwconfig)
@@ -30,3 +47,9 @@ if(TARGET coneslam_fwconfig)
   target_compile_definitions(test_config_file PRIVATE
     CS_CONFIG_INI_PATH="${PROJECT_SOURCE_DIR}/config/coneslam.ini")
 endif()
+
+# The EKF shim driven from numpy (harness/tests/test_ekf_reference.py runs it).
+add_executable(ekf_probe ekf_probe.c)
+target_include_directories(ekf_probe PRIVATE ${PROJECT_SOURCE_DIR}/src)
+target_compile_options(ekf_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+target_link_libraries(ekf_probe PRIVATE coneslam_core)

@@ -33,7 +33,7 @@ static void gating_and_one_to_one(void) {
     cs_params_default(&p);
     /* obs 0 fits slot 7 (d2 1) and slot 8 (d2 2); obs 1 fits slot 7 (d2 0.5) only; obs 2 is in no
      * gate but near (d2 12): ambiguous; obs 3 has nothing: new. */
-    cs_assoc_pair_t pairs[] = {{0, 7, 1.0}, {0, 8, 2.0}, {1, 7, 0.5}, {2, 9, 12.0}};
+    cs_assoc_pair_t pairs[] = {{0, 7, 1.0, 1.0}, {0, 8, 2.0, 1.0}, {1, 7, 0.5, 1.0}, {2, 9, 12.0, 1.0}};
     double min_d2[4] = {1.0, 0.5, 12.0, INFINITY};
     uint32_t assign[4];
     cs_obs_fate_t fate[4];
@@ -45,7 +45,7 @@ static void gating_and_one_to_one(void) {
     CS_CHECK_EQ_INT(fate[2], CS_OBS_AMBIGUOUS);
     CS_CHECK_EQ_INT(fate[3], CS_OBS_NEW);
     /* Two observations of one cone: the second is ambiguous, not a duplicate landmark. */
-    cs_assoc_pair_t two[] = {{0, 3, 0.2}, {1, 3, 0.4}};
+    cs_assoc_pair_t two[] = {{0, 3, 0.2, 1.0}, {1, 3, 0.4, 1.0}};
     double md[2] = {0.2, 0.4};
     cs_assoc_solve(&p, two, 2, 2, md, assign, fate);
     CS_CHECK_EQ_INT(fate[0], CS_OBS_MATCHED);

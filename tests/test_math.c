@@ -104,8 +104,14 @@ static void stat_print(const stat_t *st) {
     printf(")\n");
 }
 
-/* Accuracy target of the brief is ~2 ulp; the implementation measures under 1. */
+/* The target is ~2 ulp; the implementation measures under 1 (0.93 worst in a 60M-point scan). With a
+ * long double wider than double the reference is near exact and 1 ulp is the bar; where long double
+ * is just double (e.g. Apple arm64) the reference itself is ~0.5-1 ulp off, so allow 2. */
+#if LDBL_MANT_DIG > DBL_MANT_DIG
 #define ULP_LIMIT 1.0
+#else
+#define ULP_LIMIT 2.0
+#endif
 
 /* ---- accuracy -------------------------------------------------------------------------------- */
 
@@ -182,8 +188,9 @@ static void test_atan2_accuracy(void) {
 
 static void test_exp_log_accuracy(void) {
     rng_t r = {3};
-    stat_t st[4] = {{"exp [-745,709]", 0, 0, 0, 0}, {"exp [-1,1]", 0, 0, 0, 0},
-                    {"log all positive doubles", 0, 0, 0, 0}, {"log [0.5,2]", 0, 0, 0, 0}};
+    stat_t st[5] = {{"exp [-745,709]", 0, 0, 0, 0}, {"exp [-1,1]", 0, 0, 0, 0},
+                    {"log all positive doubles", 0, 0, 0, 0}, {"log [0.5,2]", 0, 0, 0, 0},
+                    {"log subnormals", 0, 0, 0, 0}};
     for (int i = 0; i < 40000; i++) {
         double x = rng_uniform(&r, -745.0, 709.0);
         stat_add(&st[0], ulp_err(cs_exp(x), expl((long double)x)), x, 0.0);
@@ -203,7 +210,11 @@ static void test_exp_log_accuracy(void) {
         double x = rng_uniform(&r, 0.5, 2.0);
         stat_add(&st[3], ulp_err(cs_log(x), logl((long double)x)), x, 0.0);
     }
-    check_stats(st, 4);
+    for (int i = 0; i < 5000; i++) {
+        double x = from_bits((rng_next(&r) & UINT64_C(0x000fffffffffffff)) | 1u);
+        stat_add(&st[4], ulp_err(cs_log(x), logl((long double)x)), x, 0.0);
+    }
+    check_stats(st, 5);
 }
 
 /* wrap_pi: the angle error |wrap(a) - a mod 2pi|, measured as a chord through sinl/cosl. */

@@ -106,6 +106,7 @@ typedef struct {
     uint32_t obs;
     uint32_t slot;
     double d2;
+    double det; /* of the innovation covariance, for the importance weight */
 } cs_assoc_pair_t;
 
 typedef enum {
