@@ -1,0 +1,330 @@
+"""Recorded runs (design.md §4): write a simulated run directory, and read one back on the harness side.
+
+    python -m harness.record --track tracks/X.csv --seed N --out runs/X_sN [--perception-hz 15 ...]
+
+Files: can.log (candump -L, python-can's CanutilsLogWriter; each line ends with python-can's " R"
+receive flag), cones.jsonl (one frame a line, in delivery order, `t` = capture stamp), truth.csv,
+track.csv (EUFS), meta.json. Nothing time- or machine-dependent is written, so the same track, config
+and seed give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import can
+import numpy as np
+
+from . import __version__
+from . import track as track_module
+from .can_codec import (CanCodec, DynamicsSample, SteerSample, WheelSpeedsSample, stamp_s_to_us)
+from .sim import SimConfig, SimResult, Truth, simulate
+from .track import Track, load_eufs_csv, save_eufs_csv
+
+CAN_LOG = "can.log"
+CONES_JSONL = "cones.jsonl"
+TRUTH_CSV = "truth.csv"
+TRACK_CSV = "track.csv"
+META_JSON = "meta.json"
+FORMAT_VERSION = 1
+RUN_FILES = (CAN_LOG, CONES_JSONL, TRUTH_CSV, TRACK_CSV, META_JSON)
+
+
+class RunError(ValueError):
+    """A run directory that cannot be read; the message names the file and the line or key."""
+
+
+# --- writing ---------------------------------------------------------------------------------------------
+
+
+def _jsonable(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def build_meta(result: SimResult, track_source: str | None = None) -> dict[str, Any]:
+    cfg = result.config
+    veh = cfg.vehicle
+    codec = CanCodec(channel=cfg.can_channel)
+    meta: dict[str, Any] = {
+        "format": "coneslam-run",
+        "format_version": FORMAT_VERSION,
+        "harness_version": __version__,
+        "generator": "harness.sim",
+        "track": {
+            "name": result.track.name,
+            "source": track_source,
+            "cones": len(result.track),
+            "closed": result.closed,
+            "laps": cfg.laps if result.closed else 1,
+            "attribution": result.track.attribution,
+        },
+        "seed": cfg.seed,
+        "start_time_s": cfg.start_time_s,
+        "vehicle": {
+            "wheel_radius_m": veh.wheel_radius_m,
+            "wheelbase_m": veh.wheelbase_m,
+            "track_width_m": veh.track_width_m,
+            "max_steer_rad": veh.max_steer_rad,
+            "driven_axles": veh.driven_axles,
+            "base_frame": "base_footprint: centre of the rear axle, x forward, y left",
+        },
+        "can": {
+            "channel": cfg.can_channel,
+            "dbc": ["firmware/can/" + codec.vcu_dbc_path.name] + (
+                ["firmware/can/" + codec.imu_dbc_path.name] if codec.imu_dbc_path else []),
+            "messages": {
+                "wheel_speeds": {"name": codec.speeds_msg.name, "id": codec.speeds_id,
+                                 "enabled": cfg.sensors.wheel_speeds.enabled},
+                "steer": {"name": codec.steer_msg.name, "id": codec.steer_id, "enabled": cfg.sensors.steer.enabled},
+                "yaw_rate": {"name": codec.dynamics_msg.name, "id": codec.dynamics_id,
+                             "enabled": cfg.sensors.yaw_rate.enabled},
+            },
+            "frames": len(result.can_frames),
+            "clipped": dict(sorted(result.clip_counts.items())),
+        },
+        "cones": {"frames": len(result.cone_frames), "frame": "base_footprint"},
+        "noise": _jsonable(cfg.sensors),
+        "config": _jsonable(cfg),
+        "stats": _jsonable(result.stats),
+    }
+    return meta
+
+
+def write_can_log(frames: Sequence[can.Message], path: Path, channel: str = "vcan0") -> None:
+    with can.CanutilsLogWriter(str(path), channel=channel) as writer:
+        for msg in frames:
+            writer.on_message_received(msg)
+
+
+def _fmt(v: float, digits: int) -> str:
+    s = f"{v:.{digits}f}"
+    return "0." + "0" * digits if s == "-0." + "0" * digits else s
+
+
+def write_cones_jsonl(result: SimResult, path: Path, rx_stamps: bool = False) -> None:
+    with path.open("w", newline="\n") as f:
+        for frame in result.cone_frames:
+            cones = ", ".join(f'{{"x": {_fmt(float(x), 4)}, "y": {_fmt(float(y), 4)}, "tag": "{tag}"}}'
+                              for (x, y), tag in zip(frame.xy_m, frame.tags))
+            rx = f', "t_rx": {frame.delivery_us / 1e6:.6f}' if rx_stamps else ""
+            f.write(f'{{"t": {frame.stamp_us / 1e6:.6f}{rx}, "cones": [{cones}]}}\n')
+
+
+def write_truth_csv(truth: Truth, path: Path) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(("t", "x", "y", "yaw", "v", "steer"))
+        for k in range(len(truth.t_us)):
+            w.writerow((f"{truth.t_us[k] / 1e6:.6f}", _fmt(truth.x_m[k], 6), _fmt(truth.y_m[k], 6),
+                        _fmt(truth.yaw_rad[k], 6), _fmt(truth.v_mps[k], 6), _fmt(truth.steer_rad[k], 6)))
+
+
+def write_run(result: SimResult, out_dir: str | Path, track_source: str | None = None,
+              rx_stamps: bool = False) -> Path:
+    """Write the run directory; returns its path. rx_stamps adds each frame's delivery time (`t_rx`) to
+    cones.jsonl (an extra key; the format's readers ignore it)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_can_log(result.can_frames, out / CAN_LOG, result.config.can_channel)
+    write_cones_jsonl(result, out / CONES_JSONL, rx_stamps)
+    write_truth_csv(result.truth, out / TRUTH_CSV)
+    save_eufs_csv(result.track, out / TRACK_CSV)
+    meta = build_meta(result, track_source)
+    (out / META_JSON).write_text(json.dumps(meta, indent=2) + "\n")
+    return out
+
+
+# --- reading ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class LoadedConeFrame:
+    stamp_us: int
+    xy_m: np.ndarray  # (K, 2) base_footprint
+    tags: list[str]
+    rx_us: int | None = None
+
+
+@dataclass
+class RecordedRun:
+    """A run directory as the harness sees it: SI samples decoded from can.log with the DBCs."""
+
+    path: Path
+    meta: dict[str, Any]
+    can_messages: list[can.Message]
+    wheel_t_us: np.ndarray
+    wheel_radps: np.ndarray  # (N, 4) FL, FR, RL, RR
+    steer_t_us: np.ndarray
+    steer_rad: np.ndarray
+    yaw_t_us: np.ndarray
+    yaw_rate_radps: np.ndarray
+    cone_frames: list[LoadedConeFrame]
+    truth: Truth | None
+    track: Track | None
+    unknown_can_frames: int = 0
+
+    @property
+    def vehicle(self) -> dict[str, Any]:
+        return dict(self.meta.get("vehicle", {}))
+
+
+def load_cones_jsonl(path: Path) -> list[LoadedConeFrame]:
+    frames: list[LoadedConeFrame] = []
+    with path.open() as f:
+        for lineno, line in enumerate(f, start=1):
+            if not line.strip():
+                continue
+            try:
+                obj = json.loads(line)
+                t = float(obj["t"])
+                cones = obj["cones"]
+                xy = np.array([[float(c["x"]), float(c["y"])] for c in cones], dtype=float).reshape(-1, 2)
+                tags = [str(c["tag"]) for c in cones]
+                rx = stamp_s_to_us(float(obj["t_rx"])) if "t_rx" in obj else None
+            except (ValueError, KeyError, TypeError) as e:
+                raise RunError(f"{path}:{lineno}: bad cone frame: {e!r}") from None
+            if not math.isfinite(t) or not np.all(np.isfinite(xy)):
+                raise RunError(f"{path}:{lineno}: non-finite value")
+            frames.append(LoadedConeFrame(stamp_s_to_us(t), xy, tags, rx))
+    return frames
+
+
+def load_truth_csv(path: Path) -> Truth:
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    if data.shape[1] != 6:
+        raise RunError(f"{path}: expected columns t,x,y,yaw,v,steer")
+    t_us = np.round(data[:, 0] * 1e6).astype(np.int64)
+    return Truth(t_us, data[:, 1], data[:, 2], data[:, 3], data[:, 4], data[:, 5])
+
+
+def load_run(run_dir: str | Path, codec: CanCodec | None = None) -> RecordedRun:
+    run = Path(run_dir)
+    meta_path = run / META_JSON
+    meta: dict[str, Any] = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    if not isinstance(meta, dict):
+        raise RunError(f"{meta_path}: expected a JSON object")
+    codec = codec if codec is not None else CanCodec()
+    messages = list(can.CanutilsLogReader(str(run / CAN_LOG)))
+    wheel_t, wheel_v, steer_t, steer_v, yaw_t, yaw_v = [], [], [], [], [], []
+    unknown = 0
+    for msg in messages:
+        sample = codec.decode(msg)
+        if isinstance(sample, WheelSpeedsSample):
+            wheel_t.append(sample.stamp_us)
+            wheel_v.append((sample.fl_radps, sample.fr_radps, sample.rl_radps, sample.rr_radps))
+        elif isinstance(sample, SteerSample):
+            steer_t.append(sample.stamp_us)
+            steer_v.append(sample.angle_rad)
+        elif isinstance(sample, DynamicsSample):
+            yaw_t.append(sample.stamp_us)
+            yaw_v.append(sample.yaw_rate_radps)
+        else:
+            unknown += 1
+    cones_path = run / CONES_JSONL
+    frames = load_cones_jsonl(cones_path) if cones_path.exists() else []
+    truth = load_truth_csv(run / TRUTH_CSV) if (run / TRUTH_CSV).exists() else None
+    trk = load_eufs_csv(run / TRACK_CSV) if (run / TRACK_CSV).exists() else None
+    return RecordedRun(path=run, meta=meta, can_messages=messages,
+                       wheel_t_us=np.asarray(wheel_t, dtype=np.int64),
+                       wheel_radps=np.asarray(wheel_v, dtype=float).reshape(-1, 4),
+                       steer_t_us=np.asarray(steer_t, dtype=np.int64), steer_rad=np.asarray(steer_v, dtype=float),
+                       yaw_t_us=np.asarray(yaw_t, dtype=np.int64), yaw_rate_radps=np.asarray(yaw_v, dtype=float),
+                       cone_frames=frames, truth=truth, track=trk, unknown_can_frames=unknown)
+
+
+# --- CLI -------------------------------------------------------------------------------------------------
+
+
+def load_track_file(path: Path) -> Track:
+    """EUFS CSV, or (when harness.track offers it) the FSSIM YAML layout."""
+    if path.suffix.lower() in (".yaml", ".yml"):
+        for name in ("load_fssim_yaml", "load_fssim", "load_track"):
+            loader = getattr(track_module, name, None)
+            if loader is not None:
+                return loader(path)
+        raise SystemExit(f"{path}: harness.track has no FSSIM YAML loader yet")
+    generic = getattr(track_module, "load_track", None)
+    return generic(path) if generic is not None else load_eufs_csv(path)
+
+
+def build_config(args: argparse.Namespace) -> SimConfig:
+    cfg = SimConfig(seed=args.seed, laps=args.laps, speed_cap_mps=args.speed_cap_mps)
+    p = cfg.sensors.perception
+    if args.perception_hz is not None:
+        p.rate_hz = args.perception_hz
+    if args.fov_deg is not None:
+        p.fov_rad = math.radians(args.fov_deg)
+    if args.range_max_m is not None:
+        p.range_max_m = args.range_max_m
+    if args.sigma_range_m is not None:
+        p.sigma_range_m = args.sigma_range_m
+    if args.sigma_bearing_rad is not None:
+        p.sigma_bearing_rad = args.sigma_bearing_rad
+    if args.false_positives is not None:
+        p.false_positives_per_frame = args.false_positives
+    if args.latency_s is not None:
+        p.latency_s = args.latency_s
+    if args.no_yaw_rate:
+        cfg.sensors.yaw_rate.enabled = False
+    if args.start_time_s is not None:
+        cfg.start_time_s = args.start_time_s
+    return cfg
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m harness.record", description="Simulate a track and write a run dir.")
+    ap.add_argument("--track", required=True, type=Path, help="EUFS track CSV (or FSSIM YAML)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True, type=Path, help="run directory to write")
+    ap.add_argument("--path", type=Path, default=None, help="driving line CSV (x,y) to use instead of the centre line")
+    ap.add_argument("--laps", type=int, default=1)
+    ap.add_argument("--speed-cap-mps", type=float, default=SimConfig.speed_cap_mps)
+    ap.add_argument("--perception-hz", type=float, default=None)
+    ap.add_argument("--fov-deg", type=float, default=None)
+    ap.add_argument("--range-max-m", type=float, default=None)
+    ap.add_argument("--sigma-range-m", type=float, default=None)
+    ap.add_argument("--sigma-bearing-rad", type=float, default=None)
+    ap.add_argument("--false-positives", type=float, default=None, help="Poisson mean per frame")
+    ap.add_argument("--latency-s", type=float, default=None)
+    ap.add_argument("--no-yaw-rate", action="store_true", help="leave 0x501 out of can.log")
+    ap.add_argument("--start-time-s", type=float, default=None)
+    ap.add_argument("--rx-stamps", action="store_true", help="add each cone frame's delivery time as t_rx")
+    args = ap.parse_args(argv)
+
+    trk = load_track_file(args.track)
+    path_xy = track_module.load_line_csv(args.path) if args.path is not None else None
+    cfg = build_config(args)
+    t_start = time.perf_counter()
+    result = simulate(trk, cfg, np.random.default_rng(args.seed), path_xy_m=path_xy)
+    out = write_run(result, args.out, track_source=str(args.track), rx_stamps=args.rx_stamps)
+    elapsed = time.perf_counter() - t_start
+    st = result.stats
+    print(f"{out}: {st['distance_m']:.0f} m in {st['duration_s']:.1f} s simulated, {len(result.can_frames)} CAN "
+          f"frames, {len(result.cone_frames)} cone frames; rms cross-track {st['rms_cte_m']:.3f} m; "
+          f"clipped {sum(result.clip_counts.values())}; {elapsed:.2f} s wall")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
