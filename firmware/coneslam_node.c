@@ -1,0 +1,204 @@
+/*
+ * coneslam-node: the SLAM node. This build runs the replay adapter:
+ *
+ *   coneslam-node --replay RUN_DIR --out OUT_DIR [--algorithm fastslam2|ekf] [--config FILE] [--seed N]
+ *                 [--timeline-period S]
+ *
+ * It feeds a recorded run directory (design.md §4) through the node's loop and the core, and writes
+ * map.csv, poses.csv, map_timeline.csv and stats.json into OUT_DIR. Exit status: 0 on success, 2 for a
+ * bad command line or config, 3 for an unusable run directory.
+ */
+#define _POSIX_C_SOURCE 200809L
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "coneslam/cs_slam.h"
+#include "cs_config_file.h"
+#include "cs_node_loop.h"
+#include "cs_outputs.h"
+#include "cs_replay.h"
+
+static cs_slam_t g_slam;
+static cs_node_loop_t g_loop;
+
+static void usage(FILE *f) {
+    fprintf(f,
+            "usage: coneslam-node --replay RUN_DIR --out OUT_DIR [options]\n"
+            "\n"
+            "Replays a recorded run directory (can.log, cones.jsonl, optional meta.json and track.csv)\n"
+            "through the SLAM loop and writes map.csv, poses.csv, map_timeline.csv and stats.json.\n"
+            "\n"
+            "options:\n"
+            "  --replay DIR          run directory to replay\n"
+            "  --out DIR             output directory (created if missing)\n"
+            "  --algorithm NAME      fastslam2 (default) or ekf; overrides the config\n"
+            "  --config FILE         INI config (see config/coneslam.ini); defaults apply without it\n"
+            "  --seed N              PRNG seed (unsigned 64-bit); overrides the config\n"
+            "  --timeline-period S   map snapshot period for map_timeline.csv in seconds (0: off; default 1)\n"
+            "  --no-yaw-rate         ignore the yaw-rate frames even when the log has them\n"
+            "  -h, --help            this text\n"
+            "\n"
+            "Live operation on SocketCAN and Cyclone DDS is not part of this build yet.\n");
+}
+
+typedef struct {
+    cs_node_loop_t *loop;
+    cs_outputs_t *out;
+} ctx_t;
+
+static void on_can(void *vctx, const cs_replay_can_t *f) {
+    ctx_t *c = vctx;
+    cs_node_loop_can(c->loop, f->id, f->data, f->len, f->stamp_us);
+}
+
+static void on_frame(void *vctx, const cs_frame_t *f, int64_t arrival_us) {
+    (void)arrival_us;
+    ctx_t *c = vctx;
+    cs_node_loop_frame(c->loop, f);
+}
+
+static void frame_hook(void *vctx, const cs_node_loop_t *loop, cs_time_us_t stamp_us) {
+    cs_outputs_frame((cs_outputs_t *)vctx, loop->slam, stamp_us);
+}
+
+static bool parse_u64(const char *s, uint64_t *out) {
+    if (s == NULL || *s == 0 || *s == '-') {
+        return false;
+    }
+    char *end;
+    errno = 0;
+    unsigned long long v = strtoull(s, &end, 10);
+    if (errno != 0 || *end != 0) {
+        return false;
+    }
+    *out = (uint64_t)v;
+    return true;
+}
+
+int main(int argc, char **argv) {
+    const char *replay_dir = NULL, *out_dir = NULL, *config_path = NULL, *algo_name = NULL;
+    const char *seed_text = NULL;
+    double timeline_s = 1.0;
+    bool use_yaw = true;
+    for (int i = 1; i < argc; i++) {
+        const char *a = argv[i];
+        const char *v = i + 1 < argc ? argv[i + 1] : NULL;
+        if (strcmp(a, "-h") == 0 || strcmp(a, "--help") == 0) {
+            usage(stdout);
+            return 0;
+        } else if (strcmp(a, "--no-yaw-rate") == 0) {
+            use_yaw = false;
+        } else if (strcmp(a, "--replay") == 0 || strcmp(a, "--out") == 0 || strcmp(a, "--config") == 0 ||
+                   strcmp(a, "--algorithm") == 0 || strcmp(a, "--seed") == 0 || strcmp(a, "--timeline-period") == 0) {
+            if (v == NULL) {
+                fprintf(stderr, "coneslam-node: %s needs a value\n", a);
+                return 2;
+            }
+            i++;
+            if (strcmp(a, "--replay") == 0) replay_dir = v;
+            else if (strcmp(a, "--out") == 0) out_dir = v;
+            else if (strcmp(a, "--config") == 0) config_path = v;
+            else if (strcmp(a, "--algorithm") == 0) algo_name = v;
+            else if (strcmp(a, "--seed") == 0) seed_text = v;
+            else {
+                char *end;
+                timeline_s = strtod(v, &end);
+                if (*end != 0 || !(timeline_s >= 0.0 && timeline_s <= 3600.0)) {
+                    fprintf(stderr, "coneslam-node: --timeline-period '%s': expected seconds in [0, 3600]\n", v);
+                    return 2;
+                }
+            }
+        } else {
+            fprintf(stderr, "coneslam-node: unknown argument '%s' (see --help)\n", a);
+            return 2;
+        }
+    }
+    if (replay_dir == NULL || out_dir == NULL) {
+        fprintf(stderr, "coneslam-node: %s\n",
+                replay_dir == NULL ? "live operation is not part of this build yet: use --replay RUN_DIR --out OUT_DIR"
+                                   : "--out OUT_DIR is required with --replay");
+        usage(stderr);
+        return 2;
+    }
+
+    static cs_node_config_t cfg;
+    char err[CS_CONFIG_ERR_LEN];
+    cs_node_config_default(&cfg);
+    if (config_path != NULL && cs_config_load_file(config_path, &cfg, err, sizeof err) != CS_OK) {
+        fprintf(stderr, "coneslam-node: %s\n", err);
+        return 2;
+    }
+    if (algo_name != NULL) {
+        if (strcmp(algo_name, "fastslam2") == 0) {
+            cfg.algorithm = CS_ALGO_FASTSLAM2;
+        } else if (strcmp(algo_name, "ekf") == 0) {
+            cfg.algorithm = CS_ALGO_EKF;
+        } else {
+            fprintf(stderr, "coneslam-node: --algorithm '%s': expected fastslam2 or ekf\n", algo_name);
+            return 2;
+        }
+    }
+    if (seed_text != NULL && !parse_u64(seed_text, &cfg.seed)) {
+        fprintf(stderr, "coneslam-node: --seed '%s': expected an unsigned 64-bit integer\n", seed_text);
+        return 2;
+    }
+
+    static cs_replay_t replay;
+    replay.log = stderr;
+    char rerr[4200];
+    if (!cs_replay_load(&replay, replay_dir, &cfg.slam, rerr, sizeof rerr)) {
+        fprintf(stderr, "coneslam-node: unusable run directory: %s\n", rerr);
+        return 3;
+    }
+    const cs_param_info_t *bad = NULL;
+    if (cs_params_check(&cfg.slam, &bad, err, sizeof err) != CS_OK) {
+        fprintf(stderr, "coneslam-node: parameters after applying %s/meta.json: %s\n", replay_dir, err);
+        cs_replay_free(&replay);
+        return 3;
+    }
+    cs_pose_t start = replay.have_start ? replay.start : (cs_pose_t){0.0, 0.0, 0.0};
+
+    static cs_outputs_t out;
+    if (!cs_outputs_open(&out, out_dir, timeline_s, rerr, sizeof rerr)) {
+        fprintf(stderr, "coneslam-node: %s\n", rerr);
+        cs_replay_free(&replay);
+        return 3;
+    }
+    g_loop.on_frame = frame_hook;
+    g_loop.hook_ctx = &out;
+    cs_status_t st = cs_node_loop_init(&g_loop, &g_slam, cfg.algorithm, &cfg.slam, start, cfg.seed, use_yaw);
+    if (st != CS_OK) {
+        fprintf(stderr, "coneslam-node: core init failed: %s\n", cs_status_str(st));
+        cs_replay_free(&replay);
+        return 2;
+    }
+    ctx_t ctx = {&g_loop, &out};
+    cs_replay_sink_t sink = {on_can, on_frame, &ctx};
+    cs_replay_run(&replay, &sink);
+    const char *algo = cfg.algorithm == CS_ALGO_EKF ? "ekf" : "fastslam2";
+    bool ok = cs_outputs_finish(&out, out_dir, &g_loop, &replay.counters, algo, cfg.seed, rerr, sizeof rerr);
+    if (!ok) {
+        fprintf(stderr, "coneslam-node: %s\n", rerr);
+    }
+    const cs_counters_t *c = cs_slam_counters(&g_slam);
+    fprintf(stderr,
+            "coneslam-node: %s: %llu frames (%llu rejected), %llu odometry samples, map %u cones; update latency "
+            "median %.0f us, p99 %.0f us, max %.0f us\n",
+            algo, (unsigned long long)c->frames_accepted, (unsigned long long)g_loop.frames_rejected,
+            (unsigned long long)c->odom_accepted, cs_slam_map_count(&g_slam),
+            cs_latency_quantile_us(&g_loop.frame_latency, 0.5), cs_latency_quantile_us(&g_loop.frame_latency, 0.99),
+            cs_latency_max_us(&g_loop.frame_latency));
+    int rc = ok ? 0 : 3;
+    if (ok && g_loop.can.counters.samples == 0) {
+        fprintf(stderr, "coneslam-node: unusable run directory: no odometry could be decoded from %s/can.log\n",
+                replay_dir);
+        rc = 3;
+    } else if (ok && c->frames_accepted == 0) {
+        fprintf(stderr, "coneslam-node: unusable run directory: no perception frame could be processed\n");
+        rc = 3;
+    }
+    cs_replay_free(&replay);
+    return rc;
+}

@@ -1,0 +1,45 @@
+#include "cs_node_loop.h"
+
+#include <string.h>
+
+cs_status_t cs_node_loop_init(cs_node_loop_t *loop, cs_slam_t *slam, cs_algorithm_t algorithm,
+                              const cs_params_t *params, cs_pose_t start, uint64_t seed, bool use_yaw_rate) {
+    cs_frame_hook_t hook = loop->on_frame;
+    void *ctx = loop->hook_ctx;
+    memset(loop, 0, sizeof *loop);
+    loop->on_frame = hook;
+    loop->hook_ctx = ctx;
+    loop->slam = slam;
+    cs_can_odom_init(&loop->can, use_yaw_rate);
+    cs_latency_reset(&loop->frame_latency);
+    cs_latency_reset(&loop->odom_latency);
+    return cs_slam_init(slam, algorithm, params, start, seed);
+}
+
+void cs_node_loop_can(cs_node_loop_t *loop, uint32_t id, const uint8_t *data, uint8_t len, int64_t stamp_us) {
+    cs_odom_sample_t s;
+    if (!cs_can_odom_frame(&loop->can, id, data, len, stamp_us, &s)) {
+        return;
+    }
+    uint64_t t0 = cs_monotonic_ns();
+    cs_status_t st = cs_slam_add_odometry(loop->slam, &s);
+    cs_latency_add(&loop->odom_latency, cs_monotonic_ns() - t0);
+    if (st != CS_OK) {
+        loop->odom_rejected++; /* the core counts it by reason */
+    }
+}
+
+void cs_node_loop_frame(cs_node_loop_t *loop, const cs_frame_t *frame) {
+    loop->frames_in++;
+    uint64_t t0 = cs_monotonic_ns();
+    cs_status_t st = cs_slam_add_frame(loop->slam, frame);
+    uint64_t dt = cs_monotonic_ns() - t0;
+    if (st != CS_OK) {
+        loop->frames_rejected++;
+        return;
+    }
+    cs_latency_add(&loop->frame_latency, dt);
+    if (loop->on_frame != NULL) {
+        loop->on_frame(loop->hook_ctx, loop, frame->stamp_us);
+    }
+}

@@ -1,0 +1,37 @@
+/*
+ * The node's one deterministic loop body, shared by live and replay: inputs arrive here in the order
+ * the node consumed them (CAN frames and perception frames), are decoded and handed to the core,
+ * and each core call is timed with CLOCK_MONOTONIC. The same sequence of calls gives the same bits,
+ * whichever adapter produced it. No heap; one thread.
+ */
+#ifndef CONESLAM_FW_CS_NODE_LOOP_H
+#define CONESLAM_FW_CS_NODE_LOOP_H
+
+#include <stdint.h>
+
+#include "coneslam/cs_slam.h"
+#include "cs_can_odom.h"
+#include "cs_latency.h"
+
+typedef struct cs_node_loop cs_node_loop_t;
+/* Called after every accepted perception frame. */
+typedef void (*cs_frame_hook_t)(void *ctx, const cs_node_loop_t *loop, cs_time_us_t stamp_us);
+
+struct cs_node_loop {
+    cs_slam_t *slam;
+    cs_can_odom_t can;
+    cs_latency_t frame_latency;
+    cs_latency_t odom_latency;
+    uint64_t frames_in;
+    uint64_t frames_rejected;     /* by the core: stale, future, no odometry (by reason in its counters) */
+    uint64_t odom_rejected;
+    cs_frame_hook_t on_frame;
+    void *hook_ctx;
+};
+
+cs_status_t cs_node_loop_init(cs_node_loop_t *loop, cs_slam_t *slam, cs_algorithm_t algorithm,
+                              const cs_params_t *params, cs_pose_t start, uint64_t seed, bool use_yaw_rate);
+void cs_node_loop_can(cs_node_loop_t *loop, uint32_t id, const uint8_t *data, uint8_t len, int64_t stamp_us);
+void cs_node_loop_frame(cs_node_loop_t *loop, const cs_frame_t *frame);
+
+#endif

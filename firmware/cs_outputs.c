@@ -1,0 +1,182 @@
+#define _POSIX_C_SOURCE 200809L
+#include "cs_outputs.h"
+
+#include <errno.h>
+#include <string.h>
+#include <sys/stat.h>
+
+static bool mkdir_p(const char *dir) {
+    char buf[4096];
+    size_t n = strlen(dir);
+    if (n == 0 || n >= sizeof buf) {
+        return false;
+    }
+    memcpy(buf, dir, n + 1);
+    for (size_t i = 1; i <= n; i++) {
+        if (buf[i] == '/' || buf[i] == 0) {
+            char c = buf[i];
+            buf[i] = 0;
+            if (mkdir(buf, 0775) != 0 && errno != EEXIST) {
+                return false;
+            }
+            buf[i] = c;
+        }
+    }
+    return true;
+}
+
+static FILE *open_in(const char *dir, const char *name, char *err, size_t err_len) {
+    char path[4096];
+    snprintf(path, sizeof path, "%s/%s", dir, name);
+    FILE *f = fopen(path, "w");
+    if (f == NULL) {
+        snprintf(err, err_len, "%s: %s", path, strerror(errno));
+    }
+    return f;
+}
+
+bool cs_outputs_open(cs_outputs_t *o, const char *out_dir, double timeline_period_s, char *err, size_t err_len) {
+    memset(o, 0, sizeof *o);
+    if (!mkdir_p(out_dir)) {
+        snprintf(err, err_len, "%s: cannot create: %s", out_dir, strerror(errno));
+        return false;
+    }
+    o->poses = open_in(out_dir, "poses.csv", err, err_len);
+    if (o->poses == NULL) {
+        return false;
+    }
+    fprintf(o->poses, "t,x,y,yaw\n");
+    o->timeline_period_us = (int64_t)(timeline_period_s * 1e6);
+    if (o->timeline_period_us > 0) {
+        o->timeline = open_in(out_dir, "map_timeline.csv", err, err_len);
+        if (o->timeline == NULL) {
+            fclose(o->poses);
+            return false;
+        }
+        fprintf(o->timeline, "t,id,tag,x,y\n");
+    }
+    return true;
+}
+
+static void print_time(FILE *f, cs_time_us_t t_us) {
+    /* Exact decimal seconds from integer microseconds (no binary rounding of the stamp). */
+    long long s = t_us / 1000000, us = t_us % 1000000;
+    if (us < 0) {
+        s -= 1;
+        us += 1000000;
+    }
+    fprintf(f, "%lld.%06lld", s, us);
+}
+
+void cs_outputs_frame(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp_us) {
+    cs_pose_estimate_t e;
+    if (cs_slam_get_pose(slam, &e) == CS_OK && o->poses != NULL) {
+        print_time(o->poses, stamp_us);
+        fprintf(o->poses, ",%.17g,%.17g,%.17g\n", e.pose.x_m, e.pose.y_m, e.pose.yaw_rad);
+    }
+    if (o->timeline == NULL) {
+        return;
+    }
+    if (!o->have_timeline || stamp_us >= o->next_timeline_us) {
+        o->have_timeline = true;
+        o->next_timeline_us = stamp_us + o->timeline_period_us;
+        cs_map_iter_t it = {0};
+        cs_landmark_t lm;
+        while (cs_slam_map_next(slam, &it, &lm)) {
+            print_time(o->timeline, stamp_us);
+            fprintf(o->timeline, ",%u,%s,%.6f,%.6f\n", lm.id, cs_tag_name(lm.tag), lm.x_m, lm.y_m);
+        }
+    }
+}
+
+static void latency_json(FILE *f, const char *name, const cs_latency_t *l, bool histogram) {
+    fprintf(f, "  \"%s\": {\"count\": %llu, \"median\": %.1f, \"p99\": %.1f, \"max\": %.1f, \"mean\": %.2f, "
+               "\"over_%d_us\": %llu",
+            name, (unsigned long long)l->count, cs_latency_quantile_us(l, 0.5), cs_latency_quantile_us(l, 0.99),
+            cs_latency_max_us(l), cs_latency_mean_us(l), CS_LAT_MAX_US, (unsigned long long)l->overflow);
+    if (histogram) {
+        /* Log-spaced bins from 1 us to CS_LAT_MAX_US for plotting. */
+        static const uint32_t edges[] = {0,    2,    5,    10,   20,   50,    100,   150,   200,   300,  400,
+                                         500,  600,  700,  800,  900,  1000,  1250,  1500,  2000,  3000, 5000,
+                                         7500, 10000, 20000, 50000, CS_LAT_MAX_US};
+        size_t ne = sizeof edges / sizeof edges[0];
+        fprintf(f, ", \"histogram\": {\"edges_us\": [");
+        for (size_t i = 0; i < ne; i++) {
+            fprintf(f, "%s%u", i ? ", " : "", edges[i]);
+        }
+        fprintf(f, "], \"counts\": [");
+        for (size_t i = 0; i + 1 < ne; i++) {
+            uint64_t c = 0;
+            for (uint32_t us = edges[i]; us < edges[i + 1]; us++) {
+                c += l->hist[us];
+            }
+            fprintf(f, "%s%llu", i ? ", " : "", (unsigned long long)c);
+        }
+        fprintf(f, "]}");
+    }
+    fprintf(f, "}");
+}
+
+bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_t *loop, const cs_replay_counters_t *rc,
+                       const char *algorithm, uint64_t seed, char *err, size_t err_len) {
+    if (o->poses) {
+        fclose(o->poses);
+    }
+    if (o->timeline) {
+        fclose(o->timeline);
+    }
+    o->poses = o->timeline = NULL;
+    FILE *m = open_in(out_dir, "map.csv", err, err_len);
+    if (m == NULL) {
+        return false;
+    }
+    fprintf(m, "id,tag,x,y,cov_xx,cov_xy,cov_yy,n_obs\n");
+    cs_map_iter_t it = {0};
+    cs_landmark_t lm;
+    while (cs_slam_map_next(loop->slam, &it, &lm)) {
+        fprintf(m, "%u,%s,%.17g,%.17g,%.17g,%.17g,%.17g,%u\n", lm.id, cs_tag_name(lm.tag), lm.x_m, lm.y_m, lm.cov_xx_m2,
+                lm.cov_xy_m2, lm.cov_yy_m2, lm.n_obs);
+    }
+    fclose(m);
+    FILE *s = open_in(out_dir, "stats.json", err, err_len);
+    if (s == NULL) {
+        return false;
+    }
+    const cs_counters_t *c = cs_slam_counters(loop->slam);
+    const cs_can_counters_t *cc = &loop->can.counters;
+    fprintf(s, "{\n  \"algorithm\": \"%s\",\n  \"seed\": %llu,\n  \"map_landmarks\": %u,\n", algorithm,
+            (unsigned long long)seed, cs_slam_map_count(loop->slam));
+    latency_json(s, "latency_us", &loop->frame_latency, true);
+    fprintf(s, ",\n");
+    latency_json(s, "odom_latency_us", &loop->odom_latency, false);
+    fprintf(s, ",\n  \"counters\": {\n");
+#define C(name) fprintf(s, "    \"%s\": %llu,\n", #name, (unsigned long long)c->name)
+    C(odom_accepted); C(odom_rejected_stale); C(odom_rejected_input); C(frames_accepted); C(frames_rejected_stale);
+    C(frames_rejected_future); C(frames_rejected_no_odom); C(frames_extrapolated); C(cones_accepted);
+    C(cones_rejected_input); C(cones_over_capacity); C(landmarks_created); C(landmarks_removed);
+    C(landmark_capacity_overflow); C(associations); C(ambiguous_ignored); C(resamples); C(numeric_failures);
+    fprintf(s, "    \"odom_ring_folded\": %llu\n  },\n", (unsigned long long)c->odom_ring_folded);
+#undef C
+    fprintf(s, "  \"can\": {\"frames\": %llu, \"speeds\": %llu, \"steers\": %llu, \"yaw_rates\": %llu, "
+               "\"ignored_id\": %llu, \"rejected_length\": %llu, \"rejected_range\": %llu, \"rejected_unpack\": %llu, "
+               "\"speeds_without_steer\": %llu, \"samples\": %llu},\n",
+            (unsigned long long)cc->frames, (unsigned long long)cc->speeds, (unsigned long long)cc->steers,
+            (unsigned long long)cc->yaw_rates, (unsigned long long)cc->ignored_id,
+            (unsigned long long)cc->rejected_length, (unsigned long long)cc->rejected_range,
+            (unsigned long long)cc->rejected_unpack, (unsigned long long)cc->speeds_without_steer,
+            (unsigned long long)cc->samples);
+    if (rc != NULL) {
+        fprintf(s, "  \"replay\": {\"can_lines\": %llu, \"can_malformed\": %llu, \"can_fd_or_remote\": %llu, "
+                   "\"cones_lines\": %llu, \"cones_malformed\": %llu, \"cones_bad_entries\": %llu, "
+                   "\"cones_over_line_cap\": %llu, \"out_of_order\": %llu},\n",
+                (unsigned long long)rc->can_lines, (unsigned long long)rc->can_malformed,
+                (unsigned long long)rc->can_fd_or_remote, (unsigned long long)rc->cones_lines,
+                (unsigned long long)rc->cones_malformed, (unsigned long long)rc->cones_bad_entries,
+                (unsigned long long)rc->cones_over_line_cap, (unsigned long long)rc->out_of_order);
+    }
+    fprintf(s, "  \"loop\": {\"frames_in\": %llu, \"frames_rejected\": %llu, \"odom_rejected\": %llu}\n}\n",
+            (unsigned long long)loop->frames_in, (unsigned long long)loop->frames_rejected,
+            (unsigned long long)loop->odom_rejected);
+    fclose(s);
+    return true;
+}

@@ -1,0 +1,28 @@
+/* The node's file outputs (design.md §4): map.csv, poses.csv, map_timeline.csv and stats.json. */
+#ifndef CONESLAM_FW_CS_OUTPUTS_H
+#define CONESLAM_FW_CS_OUTPUTS_H
+
+#include <stdbool.h>
+#include <stdio.h>
+
+#include "coneslam/cs_slam.h"
+#include "cs_node_loop.h"
+#include "cs_replay.h"
+
+typedef struct {
+    FILE *poses;
+    FILE *timeline;
+    int64_t timeline_period_us;
+    int64_t next_timeline_us;
+    bool have_timeline;
+} cs_outputs_t;
+
+/* Opens OUT_DIR/poses.csv and OUT_DIR/map_timeline.csv (creating OUT_DIR if needed). */
+bool cs_outputs_open(cs_outputs_t *o, const char *out_dir, double timeline_period_s, char *err, size_t err_len);
+/* After each frame: one poses.csv row, and a map snapshot when the timeline period has passed. */
+void cs_outputs_frame(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp_us);
+/* Writes OUT_DIR/map.csv and OUT_DIR/stats.json and closes everything. */
+bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_t *loop, const cs_replay_counters_t *rc,
+                       const char *algorithm, uint64_t seed, char *err, size_t err_len);
+
+#endif

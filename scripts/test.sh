@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Installs what is missing, builds, and runs every test: the C unit tests (ctest) in a normal build and
+# in an AddressSanitizer + UndefinedBehaviorSanitizer build, then the harness's pytest suite.
+#   scripts/test.sh              everything
+#   CS_SKIP_ASAN=1 scripts/test.sh   skip the sanitizer build (quicker local runs)
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+cd "$root"
+
+"$root/scripts/setup.sh"
+
+echo "== ctest (build/) =="
+ctest --test-dir "$root/build" --output-on-failure -j "$(nproc)"
+
+if [ "${CS_SKIP_ASAN:-0}" != 1 ]; then
+  echo "== ctest (build-asan/, ASan + UBSan) =="
+  CS_BUILD_DIR="$root/build-asan" CS_BUILD_TYPE=Debug CS_CMAKE_ARGS="-DCS_SANITIZE=ON -DCS_BUILD_BENCH=OFF" \
+    "$root/scripts/setup.sh"
+  ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+    ctest --test-dir "$root/build-asan" --output-on-failure -j "$(nproc)"
+fi
+
+echo "== pytest (harness/tests) =="
+CS_BUILD_DIR="$root/build" "$root/.venv/bin/python" -m pytest "$root/harness/tests" -q -p no:cacheprovider
