@@ -122,7 +122,7 @@ def _fmt(v: float, digits: int) -> str:
     return "0." + "0" * digits if s == "-0." + "0" * digits else s
 
 
-def write_cones_jsonl(result: SimResult, path: Path, rx_stamps: bool = False) -> None:
+def write_cones_jsonl(result: SimResult, path: Path, rx_stamps: bool = True) -> None:
     with path.open("w", newline="\n") as f:
         for frame in result.cone_frames:
             cones = ", ".join(f'{{"x": {_fmt(float(x), 4)}, "y": {_fmt(float(y), 4)}, "tag": "{tag}"}}'
@@ -141,9 +141,10 @@ def write_truth_csv(truth: Truth, path: Path) -> None:
 
 
 def write_run(result: SimResult, out_dir: str | Path, track_source: str | None = None,
-              rx_stamps: bool = False) -> Path:
-    """Write the run directory; returns its path. rx_stamps adds each frame's delivery time (`t_rx`) to
-    cones.jsonl (an extra key; the format's readers ignore it)."""
+              rx_stamps: bool = True) -> Path:
+    """Write the run directory; returns its path. rx_stamps (the default) adds each frame's delivery time
+    (`t_rx`) to cones.jsonl, so a replay consumes frames when the car would have received them (after
+    the odometry of their latency), as the live node does (design.md §4)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_can_log(result.can_frames, out / CAN_LOG, result.config.can_channel)
@@ -309,7 +310,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--latency-s", type=float, default=None)
     ap.add_argument("--no-yaw-rate", action="store_true", help="leave 0x501 out of can.log")
     ap.add_argument("--start-time-s", type=float, default=None)
-    ap.add_argument("--rx-stamps", action="store_true", help="add each cone frame's delivery time as t_rx")
+    ap.add_argument("--no-rx-stamps", dest="rx_stamps", action="store_false",
+                    help="leave out each cone frame's delivery time t_rx (replay then consumes frames at capture time)")
     args = ap.parse_args(argv)
 
     trk = load_track_file(args.track)
