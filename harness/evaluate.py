@@ -785,6 +785,7 @@ class RunMetrics:
             "corridor_weighted_mse_m2": o.corridor_weighted_mse_m2,
             "mean_inward_error_m": o.mean_inward_error_m, "max_inward_error_m": o.max_inward_error_m,
             "pose_mse_m2": p.position_mse_m2 if p else nan, "pose_rmse_m": p.position_rmse_m if p else nan,
+            "pose_max_error_m": p.position_max_error_m if p else nan,
             "yaw_rmse_deg": p.yaw_rmse_deg if p else nan,
             "live_mean_coverage": self.live_map.mean_coverage,
             "latency_median_us": self.latency.median_us if self.latency.median_us is not None else nan,

@@ -3,6 +3,7 @@
 # in an AddressSanitizer + UndefinedBehaviorSanitizer build, then the harness's pytest suite.
 #   scripts/test.sh              everything
 #   CS_SKIP_ASAN=1 scripts/test.sh   skip the sanitizer build (quicker local runs)
+#   CS_FUZZ_SECONDS=0 scripts/test.sh  skip the short libFuzzer run of every decoder (default 10 s each)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
@@ -18,6 +19,11 @@ if [ "${CS_SKIP_ASAN:-0}" != 1 ]; then
     "$root/scripts/setup.sh"
   ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
     ctest --test-dir "$root/build-asan" --output-on-failure -j "$(nproc)"
+fi
+
+if [ "${CS_FUZZ_SECONDS:-10}" != 0 ]; then
+  echo "== fuzz (libFuzzer, ${CS_FUZZ_SECONDS:-10} s per target) =="
+  "$root/scripts/fuzz.sh" "${CS_FUZZ_SECONDS:-10}"
 fi
 
 echo "== pytest (harness/tests) =="

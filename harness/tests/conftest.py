@@ -16,3 +16,12 @@ def build_dir() -> Path:
     if not (d / "CMakeCache.txt").exists():
         pytest.fail(f"no CMake build in {d}: run scripts/setup.sh (or set CS_BUILD_DIR)")
     return d
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ANN001 - pytest hook
+    """Print the accuracy table (harness/tests/test_accuracy.py) when it ran."""
+    table = REPO_ROOT / "out" / "accuracy" / "summary.md"
+    if table.exists() and any("test_accuracy" in str(i.nodeid) for i in terminalreporter.stats.get("passed", []) +
+                              terminalreporter.stats.get("failed", []) + terminalreporter.stats.get("xfailed", [])):
+        terminalreporter.write_sep("=", "accuracy bars (out/accuracy/summary.md)")
+        terminalreporter.write_line(table.read_text())
