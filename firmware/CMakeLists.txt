@@ -21,6 +21,60 @@ target_include_directories(coneslam_fw PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_options(coneslam_fw PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
 target_link_libraries(coneslam_fw PUBLIC coneslam_core coneslam_cancodec m)
 
-add_executable(coneslam-node coneslam_node.c)
+
+# ---- socketcan: the live CAN adapter (raw socket, kernel filters, stamps, drop counter, health) ------
+# Linux API; it builds on any Linux host, and a kernel without AF_CAN only makes the open fail (clearly).
+add_library(coneslam_socketcan STATIC cs_socketcan.c)
+target_include_directories(coneslam_socketcan PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_options(coneslam_socketcan PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+target_link_libraries(coneslam_socketcan PUBLIC coneslam_core)
+
+# The probe the live pytest drives (harness/tests/test_socketcan.py): a build target, not a ctest.
+add_executable(socketcan_probe ${PROJECT_SOURCE_DIR}/tests/socketcan_probe.c)
+target_compile_options(socketcan_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+target_link_libraries(socketcan_probe PRIVATE coneslam_socketcan coneslam_fw)
+set_target_properties(socketcan_probe PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/tests)
+
+# ---- dds: Cyclone DDS adapter (cs_dds.{h,c}) and the C types generated from firmware/idl/ -----------
+# The types are generated at build time by the host's idlc (also when cross-compiling: the generated C
+# uses offsetof, so it is the same for every target) with -t: no type information in the descriptors,
+# so endpoints match by name only, as with ROS 2 (cs_dds.h explains why). -x final: ROS 2's types are
+# final (plain CDR).
+find_package(CycloneDDS REQUIRED)
+find_program(CS_IDLC idlc NO_CMAKE_FIND_ROOT_PATH)
+if(NOT CS_IDLC)
+  message(FATAL_ERROR "idlc not found: install cyclonedds-tools")
+endif()
+set(CS_IDL_DIR ${CMAKE_CURRENT_SOURCE_DIR}/idl)
+set(CS_IDL_FILES builtin_interfaces std_msgs geometry_msgs nav_msgs eufs_msgs coneslam_msgs)
+set(CS_IDL_GEN_DIR ${CMAKE_CURRENT_BINARY_DIR}/dds_gen)
+set(CS_IDL_ALL)
+foreach(f ${CS_IDL_FILES})
+  list(APPEND CS_IDL_ALL ${CS_IDL_DIR}/${f}.idl)
+endforeach()
+set(CS_IDL_SOURCES)
+foreach(f ${CS_IDL_FILES})
+  add_custom_command(
+    OUTPUT ${CS_IDL_GEN_DIR}/${f}.c ${CS_IDL_GEN_DIR}/${f}.h
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${CS_IDL_GEN_DIR}
+    COMMAND ${CS_IDLC} -t -x final -I ${CS_IDL_DIR} -o ${CS_IDL_GEN_DIR} ${CS_IDL_DIR}/${f}.idl
+    DEPENDS ${CS_IDL_ALL}
+    COMMENT "idlc -t ${f}.idl"
+    VERBATIM)
+  list(APPEND CS_IDL_SOURCES ${CS_IDL_GEN_DIR}/${f}.c)
+endforeach()
+# Generated code keeps its own warnings policy: it is not ours to edit.
+add_library(coneslam_dds_types STATIC ${CS_IDL_SOURCES})
+target_include_directories(coneslam_dds_types PUBLIC ${CS_IDL_GEN_DIR})
+target_link_libraries(coneslam_dds_types PUBLIC CycloneDDS::ddsc)
+set_target_properties(coneslam_dds_types PROPERTIES POSITION_INDEPENDENT_CODE ON)
+
+add_library(coneslam_dds STATIC cs_dds.c)
+target_include_directories(coneslam_dds PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_options(coneslam_dds PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+target_link_libraries(coneslam_dds PUBLIC coneslam_dds_types coneslam_core CycloneDDS::ddsc m)
+
+# ---- the node executable: replay and live (SocketCAN + DDS) through one loop body ----------------
+add_executable(coneslam-node coneslam_node.c cs_live.c)
 target_compile_options(coneslam-node PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
-target_link_libraries(coneslam-node PRIVATE coneslam_fw coneslam_fwconfig)
+target_link_libraries(coneslam-node PRIVATE coneslam_fw coneslam_fwconfig coneslam_socketcan coneslam_dds)

@@ -1,12 +1,13 @@
 /*
- * coneslam-node: the SLAM node. This build runs the replay adapter:
+ * coneslam-node: the SLAM node.
  *
+ *   coneslam-node [--config FILE] [--can IFACE] [--domain N] [--record DIR] [--out DIR] [--duration S]
  *   coneslam-node --replay RUN_DIR --out OUT_DIR [--algorithm fastslam2|ekf] [--config FILE] [--seed N]
- *                 [--timeline-period S]
  *
- * It feeds a recorded run directory (design.md §4) through the node's loop and the core, and writes
- * map.csv, poses.csv, map_timeline.csv and stats.json into OUT_DIR. Exit status: 0 on success, 2 for a
- * bad command line or config, 3 for an unusable run directory.
+ * Live: SocketCAN odometry and Cyclone DDS cone frames in, map/pose/updates/status out (cs_live.h).
+ * Replay: a recorded run directory (design.md §4) through the same loop body; writes map.csv, poses.csv,
+ * map_timeline.csv and stats.json into OUT_DIR. Exit status: 0 on success, 2 for a bad command line or
+ * config, 3 for an unusable run directory or a CAN interface / DDS domain that cannot be opened.
  */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
@@ -16,6 +17,7 @@
 
 #include "coneslam/cs_slam.h"
 #include "cs_config_file.h"
+#include "cs_live.h"
 #include "cs_node_loop.h"
 #include "cs_outputs.h"
 #include "cs_replay.h"
@@ -25,22 +27,32 @@ static cs_node_loop_t g_loop;
 
 static void usage(FILE *f) {
     fprintf(f,
-            "usage: coneslam-node --replay RUN_DIR --out OUT_DIR [options]\n"
+            "usage: coneslam-node [--config FILE] [live options]         run live on CAN + DDS\n"
+            "       coneslam-node --replay RUN_DIR --out OUT_DIR [options] replay a recorded run\n"
             "\n"
-            "Replays a recorded run directory (can.log, cones.jsonl, optional meta.json and track.csv)\n"
-            "through the SLAM loop and writes map.csv, poses.csv, map_timeline.csv and stats.json.\n"
+            "Live: wheel speeds and steering from SocketCAN ([can] can_interface), cone detections from DDS\n"
+            "topic rt/perception/cones (eufs_msgs/ConeArrayWithCovariance, frame base_footprint); publishes\n"
+            "rt/slam/map, rt/slam/map_updates, rt/slam/pose (nav_msgs/Odometry) and rt/slam/status on\n"
+            "[dds] domain_id. SIGINT/SIGTERM stop it cleanly (final map and stats into --out).\n"
+            "Replay: feeds RUN_DIR (can.log, cones.jsonl, optional meta.json and track.csv) through the same\n"
+            "loop and writes map.csv, poses.csv, map_timeline.csv and stats.json into OUT_DIR.\n"
             "\n"
             "options:\n"
-            "  --replay DIR          run directory to replay\n"
-            "  --out DIR             output directory (created if missing)\n"
-            "  --algorithm NAME      fastslam2 (default) or ekf; overrides the config\n"
             "  --config FILE         INI config (see config/coneslam.ini); defaults apply without it\n"
+            "  --algorithm NAME      fastslam2 (default) or ekf; overrides the config\n"
             "  --seed N              PRNG seed (unsigned 64-bit); overrides the config\n"
+            "  --out DIR             output directory for map.csv, poses.csv, stats.json (created if missing)\n"
+            "  --no-yaw-rate         ignore the yaw-rate frames even when the bus or log has them\n"
+            "live options:\n"
+            "  --can IFACE           CAN interface (overrides [can] can_interface), e.g. can0 or vcan0\n"
+            "  --domain N            DDS domain id (overrides [dds] domain_id)\n"
+            "  --dds-loopback        keep DDS on the loopback interface (tests)\n"
+            "  --record DIR          record what the node consumes as a run directory (replayable)\n"
+            "  --duration S          stop after S seconds (default: run until SIGINT/SIGTERM)\n"
+            "replay options:\n"
+            "  --replay DIR          run directory to replay\n"
             "  --timeline-period S   map snapshot period for map_timeline.csv in seconds (0: off; default 1)\n"
-            "  --no-yaw-rate         ignore the yaw-rate frames even when the log has them\n"
-            "  -h, --help            this text\n"
-            "\n"
-            "Live operation on SocketCAN and Cyclone DDS is not part of this build yet.\n");
+            "  -h, --help            this text\n");
 }
 
 typedef struct {
@@ -79,9 +91,9 @@ static bool parse_u64(const char *s, uint64_t *out) {
 
 int main(int argc, char **argv) {
     const char *replay_dir = NULL, *out_dir = NULL, *config_path = NULL, *algo_name = NULL;
-    const char *seed_text = NULL;
-    double timeline_s = 1.0;
-    bool use_yaw = true;
+    const char *seed_text = NULL, *can_if = NULL, *domain_text = NULL, *record_dir = NULL;
+    double timeline_s = 1.0, duration_s = 0.0;
+    bool use_yaw = true, yaw_flag = false, dds_loopback = false;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;
@@ -90,8 +102,13 @@ int main(int argc, char **argv) {
             return 0;
         } else if (strcmp(a, "--no-yaw-rate") == 0) {
             use_yaw = false;
+            yaw_flag = true;
+        } else if (strcmp(a, "--dds-loopback") == 0) {
+            dds_loopback = true;
         } else if (strcmp(a, "--replay") == 0 || strcmp(a, "--out") == 0 || strcmp(a, "--config") == 0 ||
-                   strcmp(a, "--algorithm") == 0 || strcmp(a, "--seed") == 0 || strcmp(a, "--timeline-period") == 0) {
+                   strcmp(a, "--algorithm") == 0 || strcmp(a, "--seed") == 0 || strcmp(a, "--timeline-period") == 0 ||
+                   strcmp(a, "--can") == 0 || strcmp(a, "--domain") == 0 || strcmp(a, "--record") == 0 ||
+                   strcmp(a, "--duration") == 0) {
             if (v == NULL) {
                 fprintf(stderr, "coneslam-node: %s needs a value\n", a);
                 return 2;
@@ -102,7 +119,17 @@ int main(int argc, char **argv) {
             else if (strcmp(a, "--config") == 0) config_path = v;
             else if (strcmp(a, "--algorithm") == 0) algo_name = v;
             else if (strcmp(a, "--seed") == 0) seed_text = v;
-            else {
+            else if (strcmp(a, "--can") == 0) can_if = v;
+            else if (strcmp(a, "--domain") == 0) domain_text = v;
+            else if (strcmp(a, "--record") == 0) record_dir = v;
+            else if (strcmp(a, "--duration") == 0) {
+                char *end;
+                duration_s = strtod(v, &end);
+                if (*end != 0 || !(duration_s > 0.0 && duration_s <= 1e7)) {
+                    fprintf(stderr, "coneslam-node: --duration '%s': expected seconds > 0\n", v);
+                    return 2;
+                }
+            } else {
                 char *end;
                 timeline_s = strtod(v, &end);
                 if (*end != 0 || !(timeline_s >= 0.0 && timeline_s <= 3600.0)) {
@@ -115,11 +142,14 @@ int main(int argc, char **argv) {
             return 2;
         }
     }
-    if (replay_dir == NULL || out_dir == NULL) {
-        fprintf(stderr, "coneslam-node: %s\n",
-                replay_dir == NULL ? "live operation is not part of this build yet: use --replay RUN_DIR --out OUT_DIR"
-                                   : "--out OUT_DIR is required with --replay");
+    if (replay_dir != NULL && out_dir == NULL) {
+        fprintf(stderr, "coneslam-node: --out OUT_DIR is required with --replay\n");
         usage(stderr);
+        return 2;
+    }
+    if (replay_dir != NULL && (can_if || domain_text || record_dir || duration_s > 0.0 || dds_loopback)) {
+        fprintf(stderr, "coneslam-node: --can, --domain, --record, --duration and --dds-loopback are live options; "
+                        "they do not go with --replay\n");
         return 2;
     }
 
@@ -145,6 +175,36 @@ int main(int argc, char **argv) {
         return 2;
     }
 
+    if (replay_dir == NULL) {
+        if (can_if != NULL) {
+            if (strlen(can_if) >= sizeof cfg.can_interface) {
+                fprintf(stderr, "coneslam-node: --can '%s': interface name too long\n", can_if);
+                return 2;
+            }
+            snprintf(cfg.can_interface, sizeof cfg.can_interface, "%s", can_if);
+        }
+        if (domain_text != NULL) {
+            uint64_t d;
+            if (!parse_u64(domain_text, &d) || d > 232) {
+                fprintf(stderr, "coneslam-node: --domain '%s': expected an integer in [0, 232]\n", domain_text);
+                return 2;
+            }
+            cfg.domain_id = (uint32_t)d;
+        }
+        if (record_dir != NULL) {
+            if (strlen(record_dir) >= sizeof cfg.record_dir) {
+                fprintf(stderr, "coneslam-node: --record: path too long\n");
+                return 2;
+            }
+            snprintf(cfg.record_dir, sizeof cfg.record_dir, "%s", record_dir);
+        }
+        if (yaw_flag) {
+            cfg.use_yaw_rate = use_yaw;
+        }
+        cs_live_opts_t lo = {out_dir, config_path, dds_loopback, duration_s};
+        return cs_live_run(&cfg, &lo);
+    }
+
     static cs_replay_t replay;
     replay.log = stderr;
     char rerr[4200];
@@ -168,7 +228,8 @@ int main(int argc, char **argv) {
     }
     g_loop.on_frame = frame_hook;
     g_loop.hook_ctx = &out;
-    cs_status_t st = cs_node_loop_init(&g_loop, &g_slam, cfg.algorithm, &cfg.slam, start, cfg.seed, use_yaw);
+    cs_status_t st = cs_node_loop_init(&g_loop, &g_slam, cfg.algorithm, &cfg.slam, start, cfg.seed,
+                                       yaw_flag ? use_yaw : cfg.use_yaw_rate);
     if (st != CS_OK) {
         fprintf(stderr, "coneslam-node: core init failed: %s\n", cs_status_str(st));
         cs_replay_free(&replay);

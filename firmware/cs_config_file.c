@@ -66,6 +66,32 @@ static const cs_node_key_info_t k_node_keys[] = {
     N_CHOICE("node", algorithm, "fastslam2", k_algorithms,
              "SLAM back end: fastslam2 (particle filter) or ekf (one joint Gaussian)"),
     N_UINT("node", seed, "", "1", NULL, NULL, "seed of the core's PRNG; same seed and inputs give the same map"),
+    N_STRING("node", record_dir, "", "live: write what the node consumed as a run directory here (empty: off)"),
+
+    N_STRING("can", can_interface, "can0", "SocketCAN interface the odometry arrives on (vcan0 in tests)"),
+    N_BOOL("can", use_yaw_rate, "true", "fuse the yaw rate of AI2LOG_Dynamics2 (0x501) when it is on the bus"),
+    N_UINT("can", wheel_silence_ms, "ms", "100", "1", "10000", "wheel speeds silent this long raise a fault bit"),
+    N_UINT("can", steer_silence_ms, "ms", "100", "1", "10000", "steering silent this long raises a fault bit"),
+    N_UINT("can", interface_check_ms, "ms", "500", "10", "60000",
+           "how often a missing or downed interface is looked for again"),
+
+    N_UINT("dds", domain_id, "1", "0", "0", "232", "DDS domain id (ROS_DOMAIN_ID of the ROS 2 system)"),
+    N_STRING("dds", cones_frame_id, "base_footprint", "frame_id perception must stamp its cone arrays with"),
+    N_DOUBLE("dds", max_cone_range_m, "m", "60", "1", "1000", "a cone farther than this marks the sample absurd"),
+    N_UINT("dds", max_stamp_age_ms, "ms", "500", "1", "60000", "a sample stamped older than this is rejected"),
+    N_UINT("dds", max_stamp_lead_ms, "ms", "100", "0", "60000",
+           "a sample stamped further than this in the future is rejected"),
+
+    N_UINT("loop", loop_period_ms, "ms", "5", "1", "1000", "the loop waits at most this long for input per cycle"),
+    N_DOUBLE("loop", pose_rate_hz, "Hz", "50", "0.1", "1000", "/slam/pose publish rate"),
+    N_DOUBLE("loop", map_rate_hz, "Hz", "2", "0.01", "100", "/slam/map publish rate"),
+    N_DOUBLE("loop", updates_rate_hz, "Hz", "10", "0.1", "1000", "/slam/map_updates publish rate"),
+    N_DOUBLE("loop", status_rate_hz, "Hz", "5", "0.1", "100", "/slam/status publish rate"),
+    N_DOUBLE("loop", latency_budget_us, "us", "5000", "10", "1000000",
+             "worst-case update latency allowed by the latency budget check (scripts/latency-budget.sh)"),
+    N_UINT("loop", rt_priority, "1", "50", "0", "99", "SCHED_FIFO priority of the loop (0: stay SCHED_OTHER)"),
+    N_INT("loop", cpu, "1", "-1", "-1", "1023", "CPU the loop is pinned to (-1: no pinning)"),
+    N_BOOL("loop", mlock, "true", "lock all memory at start (mlockall) so the loop never page-faults"),
 };
 
 #define N_NODE_KEYS (sizeof k_node_keys / sizeof k_node_keys[0])
@@ -463,7 +489,8 @@ static cs_status_t node_value_parse(const cs_node_key_info_t *key, const char *t
     switch (key->type) {
     case CS_NODE_KEY_STRING: {
         size_t n = strlen(text);
-        if (n == 0) {
+        /* A string whose default is empty means "off" when empty (e.g. record_dir); others need a value. */
+        if (n == 0 && (key->def == NULL || key->def[0] != '\0')) {
             msg_set(err, err_len, "%s.%s has no value (remove the line to keep the default)", key->section, key->name);
             return CS_E_PARAM;
         }

@@ -33,6 +33,32 @@ typedef struct {
     /* --- [node] --- */
     cs_algorithm_t algorithm;       /* which SLAM back end runs */
     uint64_t seed;                  /* seed of the core's PRNG */
+    char record_dir[256];           /* live: record what the node consumed as a run directory ("" = off) */
+
+    /* --- [can] --- */
+    char can_interface[32];         /* SocketCAN interface: can0 on the car, vcan0 in tests */
+    bool use_yaw_rate;              /* fuse AI2LOG_Dynamics2's yaw rate when present */
+    uint32_t wheel_silence_ms;      /* wheel speeds silent longer than this raise a fault bit */
+    uint32_t steer_silence_ms;      /* steering silent longer than this raises a fault bit */
+    uint32_t interface_check_ms;    /* how often a missing or downed interface is looked for again */
+
+    /* --- [dds] --- */
+    uint32_t domain_id;             /* DDS domain (ROS_DOMAIN_ID) */
+    char cones_frame_id[64];        /* the frame perception must stamp its cones in */
+    double max_cone_range_m;        /* a cone farther than this makes the sample absurd: rejected */
+    uint32_t max_stamp_age_ms;      /* a sample stamped older than this (vs. now) is rejected */
+    uint32_t max_stamp_lead_ms;     /* a sample stamped further than this in the future is rejected */
+
+    /* --- [loop] --- */
+    uint32_t loop_period_ms;        /* the loop's cycle: it waits at most this long for input */
+    double pose_rate_hz;            /* /slam/pose publish rate */
+    double map_rate_hz;             /* /slam/map publish rate */
+    double updates_rate_hz;         /* /slam/map_updates publish rate */
+    double status_rate_hz;          /* /slam/status publish rate */
+    double latency_budget_us;       /* worst-case update latency the CI budget check allows */
+    uint32_t rt_priority;           /* SCHED_FIFO priority (0: stay SCHED_OTHER) */
+    int32_t cpu;                    /* CPU to pin the loop to (-1: no pinning) */
+    bool mlock;                     /* mlockall(MCL_CURRENT | MCL_FUTURE) at start */
 } cs_node_config_t;
 
 typedef enum {

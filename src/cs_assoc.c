@@ -101,8 +101,8 @@ bool cs_mahalanobis2(double s[2][2], const double nu[2], double *d2, double *log
     return finite(v);
 }
 
-void cs_assoc_solve(const cs_params_t *p, cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
-                    const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate) {
+void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *pairs, uint32_t n_pairs,
+                    uint32_t n_obs, const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate) {
     /* Insertion sort: stable, deterministic, and the pair lists are short. */
     for (uint32_t i = 1; i < n_pairs; i++) {
         cs_assoc_pair_t key = pairs[i];
@@ -115,8 +115,11 @@ void cs_assoc_solve(const cs_params_t *p, cs_assoc_pair_t *pairs, uint32_t n_pai
     }
     for (uint32_t k = 0; k < n_obs; k++) {
         assign[k] = CS_SLOT_NONE;
-        fate[k] = (min_d2[k] >= p->new_landmark_chi2) ? CS_OBS_NEW : CS_OBS_AMBIGUOUS;
+        /* A far detection's position is too uncertain to found a landmark on: it may only update. */
+        bool may_found = obs == NULL || obs[k].range_m <= p->obs_found_max_range_m;
+        fate[k] = (min_d2[k] >= p->new_landmark_chi2 && may_found) ? CS_OBS_NEW : CS_OBS_AMBIGUOUS;
     }
+    uint32_t best_pair[CS_MAX_CONES_PER_FRAME];
     for (uint32_t i = 0; i < n_pairs; i++) {
         const cs_assoc_pair_t *pr = &pairs[i];
         if (pr->d2 >= p->assoc_gate_chi2) {
@@ -137,7 +140,61 @@ void cs_assoc_solve(const cs_params_t *p, cs_assoc_pair_t *pairs, uint32_t n_pai
         }
         assign[pr->obs] = pr->slot;
         fate[pr->obs] = CS_OBS_MATCHED;
+        best_pair[pr->obs] = i;
     }
+    if (!(p->assoc_ambiguity_d2 > 0.0)) {
+        return;
+    }
+    /* Runner-up test: a match stands only if no other free landmark explains the observation almost
+     * as well (landmarks that other observations took are not rivals). Pairs are sorted, so each
+     * observation's first rival in the list is its best one. */
+    uint8_t checked[CS_MAX_CONES_PER_FRAME];
+    for (uint32_t k = 0; k < n_obs; k++) {
+        checked[k] = fate[k] != CS_OBS_MATCHED;
+    }
+    for (uint32_t i = 0; i < n_pairs; i++) {
+        const cs_assoc_pair_t *pr = &pairs[i];
+        uint32_t k = pr->obs;
+        if (checked[k] || pr->slot == assign[k]) {
+            continue;
+        }
+        if (pr->d2 - pairs[best_pair[k]].d2 >= p->assoc_ambiguity_d2) {
+            checked[k] = 1;
+            continue;
+        }
+        bool taken = false;
+        for (uint32_t o = 0; o < n_obs; o++) {
+            if (o != k && assign[o] == pr->slot) {
+                taken = true;
+                break;
+            }
+        }
+        if (taken) {
+            continue;
+        }
+        checked[k] = 1;
+        fate[k] = CS_OBS_AMBIGUOUS;
+    }
+    /* Un-assign only after the scan, so a rejected match still made its landmark taken for others. */
+    for (uint32_t k = 0; k < n_obs; k++) {
+        if (fate[k] == CS_OBS_AMBIGUOUS) {
+            assign[k] = CS_SLOT_NONE;
+        }
+    }
+}
+
+double cs_assoc_search_radius_m(const cs_params_t *p, double range_m, double pose_var_xy_m2, double pose_var_yaw_rad2) {
+    /* Three sigmas of where the detection can land around its landmark: its own cross-range spread
+     * (range x bearing sigma: 1.5 m at 15 m for 0.1 rad) and the pose's, on top of the base radius
+     * that covers landmark and range error. A far detection outside the base radius would otherwise
+     * find no candidate and found a duplicate. */
+    double pxy = pose_var_xy_m2;
+    double pyaw = pose_var_yaw_rad2;
+    double spread = range_m * p->obs_sigma_bearing_rad + cs_sqrt(pxy > 0.0 ? pxy : 0.0) +
+                    range_m * cs_sqrt(pyaw > 0.0 ? pyaw : 0.0);
+    double r = p->assoc_search_radius_m + 3.0 * spread;
+    double cap = 4.0 * p->assoc_search_radius_m; /* bounds the grid cells one query visits */
+    return r < cap ? r : cap;
 }
 
 void cs_vis_init(const cs_params_t *p, const cs_pose_t *pose, cs_vis_t *vis) {

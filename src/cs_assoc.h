@@ -27,9 +27,16 @@ void cs_obs_noise(const cs_params_t *p, double range_m, double r[2][2]);
 bool cs_mahalanobis2(double s[2][2], const double nu[2], double *d2, double *log_det);
 
 /* Greedy one-to-one assignment, smallest Mahalanobis first. pairs is sorted in place. min_d2[k] is
- * the smallest d2 of observation k over all its candidates (INFINITY if none). */
-void cs_assoc_solve(const cs_params_t *p, cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
-                    const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate);
+ * the smallest d2 of observation k over all its candidates of any colour (HUGE_VAL if none). An
+ * observation far from every landmark founds one only within obs_found_max_range_m (obs may be NULL:
+ * no range limit); a match whose runner-up free landmark is within assoc_ambiguity_d2 is ambiguous. */
+void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *pairs, uint32_t n_pairs,
+                    uint32_t n_obs, const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate);
+
+/* Radius around a detection's world position in which landmark candidates are looked for: the base
+ * radius widened by three sigmas of the detection's cross-range and of the pose's uncertainty
+ * (pose_var_xy_m2 = var x + var y), capped at four times the base. */
+double cs_assoc_search_radius_m(const cs_params_t *p, double range_m, double pose_var_xy_m2, double pose_var_yaw_rad2);
 
 /* Whether a landmark at (mx, my) should have been seen from pose: inside lm_visible_margin of the
  * range limits and of the field of view. */

@@ -177,18 +177,22 @@ void cs_ekf_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *o
     cs_sincos(pose.yaw_rad, &sn, &cn);
     bool overflow;
     uint32_t n_pairs = 0;
+    double var_xy = p_at(e, 0, 0) + p_at(e, 1, 1), var_yaw = p_at(e, 2, 2);
     for (uint32_t k = 0; k < n_obs; k++) {
         double wx = pose.x_m + cn * obs[k].x_m - sn * obs[k].y_m;
         double wy = pose.y_m + sn * obs[k].x_m + cn * obs[k].y_m;
         e->n_cand[k] =
-            cs_grid_query(&e->grid, wx, wy, p->assoc_search_radius_m, e->cand[k], CS_MAX_CANDIDATES, &overflow);
-        sc->min_d2[k] = INFINITY;
+            cs_grid_query(&e->grid, wx, wy, cs_assoc_search_radius_m(p, obs[k].range_m, var_xy, var_yaw),
+                          e->cand[k], CS_MAX_CANDIDATES, &overflow);
+        sc->min_d2[k] = HUGE_VAL;
         for (uint32_t c = 0; c < e->n_cand[k]; c++) {
             uint32_t slot = e->cand[k][c];
             uint32_t index = e->index_of[slot];
-            if (index == CS_SLOT_NONE || !cs_tag_compatible(obs[k].tag, cs_lm_tag(&e->meta[index]))) {
+            if (index == CS_SLOT_NONE) {
                 continue;
             }
+            double tag_d2 =
+                cs_tag_compatible(obs[k].tag, cs_lm_tag(&e->meta[index])) ? 0.0 : p->assoc_tag_mismatch_d2;
             double nu[2], hx[6], hm[4], rr[4], s[4], d2;
             if (!observe(slam, index, &obs[k], nu, hx, hm, rr, s)) {
                 continue;
@@ -200,6 +204,7 @@ void cs_ekf_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *o
             if (d2 < sc->min_d2[k]) {
                 sc->min_d2[k] = d2;
             }
+            d2 += tag_d2;
             if (d2 < p->new_landmark_chi2) {
                 sc->pairs[n_pairs].obs = k;
                 sc->pairs[n_pairs].slot = slot;
@@ -211,7 +216,7 @@ void cs_ekf_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *o
     e->n_visible = cs_grid_query(&e->grid, pose.x_m, pose.y_m,
                                  p->obs_max_range_m * p->lm_visible_margin + p->assoc_search_radius_m, e->visible,
                                  CS_MAX_VISIBLE, &overflow);
-    cs_assoc_solve(p, sc->pairs, n_pairs, n_obs, sc->min_d2, sc->assign, sc->fate);
+    cs_assoc_solve(p, obs, sc->pairs, n_pairs, n_obs, sc->min_d2, sc->assign, sc->fate);
 
     if (++e->mark_counter == 0) {
         for (uint32_t i = 0; i < CS_EKF_MAX_LANDMARKS; i++) {
@@ -220,6 +225,14 @@ void cs_ekf_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *o
         e->mark_counter = 1;
     }
     uint32_t mark = e->mark_counter;
+    /* A landmark an ambiguous observation may have seen is not missed. */
+    for (uint32_t i = 0; i < n_pairs; i++) {
+        uint32_t index = e->index_of[sc->pairs[i].slot];
+        if (sc->fate[sc->pairs[i].obs] == CS_OBS_AMBIGUOUS && sc->pairs[i].d2 < p->assoc_gate_chi2 &&
+            index != CS_SLOT_NONE) {
+            e->hit_mark[index] = mark;
+        }
+    }
     /* Sequential updates: each observation is linearised at the state the previous one left. */
     for (uint32_t k = 0; k < n_obs; k++) {
         if (sc->fate[k] != CS_OBS_MATCHED) {

@@ -297,14 +297,27 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
 
     /* Association at the predicted pose, with the motion's uncertainty in the gate. */
     uint32_t n_pairs = 0;
+    double ps, pc;
+    cs_sincos(pred.yaw_rad, &ps, &pc);
     for (uint32_t k = 0; k < n_obs; k++) {
-        sc->min_d2[k] = INFINITY;
+        sc->min_d2[k] = HUGE_VAL;
+        double wx = pred.x_m + pc * obs[k].x_m - ps * obs[k].y_m;
+        double wy = pred.y_m + ps * obs[k].x_m + pc * obs[k].y_m;
         for (uint32_t c = 0; c < fs->n_cand[k]; c++) {
             uint32_t slot = fs->cand[k][c];
             const cs_lm_t *lm = lm_get(fs, pt, slot);
-            if (lm == NULL || !cs_tag_compatible(obs[k].tag, cs_lm_tag(lm))) {
+            if (lm == NULL) {
                 continue;
             }
+            /* The frame's candidate list is wide (it covers the spread of every particle); from this
+             * particle's own pose a landmark this far is no rival: skip the full innovation. */
+            double ex = lm->mx_m - wx, ey = lm->my_m - wy;
+            if (ex * ex + ey * ey > fs->cand_r2_m2[k]) {
+                continue;
+            }
+            /* Another colour still counts against founding a duplicate (tags swap), and may match
+             * at a penalty. */
+            double tag_d2 = cs_tag_compatible(obs[k].tag, cs_lm_tag(lm)) ? 0.0 : p->assoc_tag_mismatch_d2;
             double zr, zb, hx[2][3], hm[2][2], r[2][2], s[2][2];
             if (!cs_obs_predict(&pred, lm->mx_m, lm->my_m, &zr, &zb, hx, hm)) {
                 continue;
@@ -319,6 +332,7 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
             if (d2 < sc->min_d2[k]) {
                 sc->min_d2[k] = d2;
             }
+            d2 += tag_d2;
             if (d2 < p->new_landmark_chi2) {
                 /* det > 0 was checked; its log is needed only if this pair wins. */
                 double det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
@@ -330,7 +344,7 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
             }
         }
     }
-    cs_assoc_solve(p, sc->pairs, n_pairs, n_obs, sc->min_d2, sc->assign, sc->fate);
+    cs_assoc_solve(p, obs, sc->pairs, n_pairs, n_obs, sc->min_d2, sc->assign, sc->fate);
 
     /* Importance weight at the predicted pose (from the association's own innovations), and the
      * proposal refined by each matched observation in turn. */
@@ -379,6 +393,12 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
         fs->mark_counter = 1;
     }
     uint32_t mark = fs->mark_counter;
+    /* A landmark an ambiguous observation may have seen is not missed. */
+    for (uint32_t i = 0; i < n_pairs; i++) {
+        if (sc->fate[sc->pairs[i].obs] == CS_OBS_AMBIGUOUS && sc->pairs[i].d2 < p->assoc_gate_chi2) {
+            fs->hit_mark[sc->pairs[i].slot] = mark;
+        }
+    }
     /* Landmark updates from the sampled pose. */
     for (uint32_t k = 0; k < n_obs; k++) {
         if (sc->fate[k] == CS_OBS_MATCHED) {
@@ -535,18 +555,26 @@ void cs_fs_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *ob
     uint32_t n = fs->n_particles;
     cs_particle_t *pt = live(fs);
 
-    /* Candidates and the visible set come from the grid once per frame, around the mean predicted
-     * pose; each particle then judges them from its own pose. */
-    cs_pose_t mean = cs_pose_apply(slam->estimate.pose, motion);
+    /* Candidates and the visible set come from the grid once per frame, around the best particle's
+     * predicted pose: the grid holds landmarks where the best particle believes them, so its frame is
+     * the one the grid is consistent with (the weighted mean pose can sit metres away from every
+     * particle's map once particles spread). Each particle then judges them from its own pose. */
+    cs_pose_t mean = cs_pose_apply(pt[fs->best].pose, motion);
     double s, c;
     cs_sincos(mean.yaw_rad, &s, &c);
     bool overflow;
+    double var_xy = slam->estimate.cov[0][0] + slam->estimate.cov[1][1], var_yaw = slam->estimate.cov[2][2];
     for (uint32_t k = 0; k < n_obs; k++) {
         double wx = mean.x_m + c * obs[k].x_m - s * obs[k].y_m;
         double wy = mean.y_m + s * obs[k].x_m + c * obs[k].y_m;
         fs->n_cand[k] =
-            cs_grid_query(&fs->grid, wx, wy, p->assoc_search_radius_m, fs->cand[k], CS_MAX_CANDIDATES, &overflow);
+            cs_grid_query(&fs->grid, wx, wy, cs_assoc_search_radius_m(p, obs[k].range_m, var_xy, var_yaw),
+                          fs->cand[k], CS_MAX_CANDIDATES, &overflow);
         fs->new_slot[k] = CS_SLOT_NONE;
+        /* From a particle's own pose: the base radius plus sqrt(new_landmark_chi2) cross-range sigmas,
+         * so every landmark that could stop this detection founding a new one is still looked at. */
+        double rk = p->assoc_search_radius_m + cs_sqrt(p->new_landmark_chi2) * obs[k].range_m * p->obs_sigma_bearing_rad;
+        fs->cand_r2_m2[k] = rk * rk;
     }
     fs->n_visible = cs_grid_query(&fs->grid, mean.x_m, mean.y_m,
                                   p->obs_max_range_m * p->lm_visible_margin + p->assoc_search_radius_m, fs->visible,
@@ -557,7 +585,7 @@ void cs_fs_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *ob
     }
 
     /* Normalise the weights (in log space first, so a long run cannot underflow). */
-    double max_lw = -INFINITY;
+    double max_lw = -HUGE_VAL;
     for (uint32_t i = 0; i < n; i++) {
         if (pt[i].log_w > max_lw) {
             max_lw = pt[i].log_w;

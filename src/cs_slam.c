@@ -74,6 +74,7 @@ cs_status_t cs_slam_init(cs_slam_t *slam, cs_algorithm_t algorithm, const cs_par
     slam->params = *params;
     memset(&slam->counters, 0, sizeof slam->counters);
     cs_sync_init(&slam->sync);
+    cs_gyro_bias_init(params, &slam->gyro_bias);
     cs_rng_seed(&slam->rng, seed);
     start.yaw_rad = cs_wrap_pi(start.yaw_rad);
     memset(&slam->estimate, 0, sizeof slam->estimate);
@@ -114,7 +115,20 @@ cs_status_t cs_slam_add_odometry(cs_slam_t *slam, const cs_odom_sample_t *sample
     e.speed_mps = cs_motion_speed_mps(p, sample);
     e.steer_rad = sample->steer_rad;
     e.has_yaw_rate = sample->has_yaw_rate;
-    e.yaw_rate_radps = sample->has_yaw_rate ? sample->yaw_rate_radps : 0.0;
+    e.yaw_rate_radps = 0.0;
+    e.yaw_bias_var_radps2 = 0.0;
+    if (slam->sync.count > 0 && sample->stamp_us <= slam->sync.ring[(slam->sync.head + slam->sync.count - 1) %
+                                                                     CS_ODOM_RING_LEN].stamp_us) {
+        slam->counters.odom_rejected_stale++;
+        return CS_E_STALE;
+    }
+    if (sample->has_yaw_rate) {
+        /* Correct with the bias learnt so far (from earlier samples), then learn from this one. */
+        cs_gyro_bias_t *g = &slam->gyro_bias;
+        e.yaw_rate_radps = sample->yaw_rate_radps - g->bias_radps;
+        e.yaw_bias_var_radps2 = g->var_radps2;
+        cs_gyro_bias_update(p, g, sample->stamp_us, e.speed_mps, e.steer_rad, sample->yaw_rate_radps);
+    }
     bool folded;
     cs_status_t st = cs_sync_push(&slam->sync, p, &e, &folded);
     if (st != CS_OK) {

@@ -1,5 +1,7 @@
 #include "cs_sync.h"
 
+#include <math.h>
+
 #include "cs_motion.h"
 
 static const cs_odom_entry_t *entry(const cs_sync_t *s, uint32_t i) {
@@ -18,7 +20,8 @@ void cs_sync_init(cs_sync_t *sync) {
 
 /* Speed, steer and yaw rate at time t: linear between the samples that straddle t, the first before
  * the history, the newest after it. */
-static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *steer, double *rate, bool *has_rate) {
+static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *steer, double *rate, bool *has_rate,
+                        double *bias_var) {
     const cs_odom_entry_t *first = entry(s, 0);
     const cs_odom_entry_t *last = entry(s, s->count - 1);
     const cs_odom_entry_t *a = first, *b = first;
@@ -38,6 +41,7 @@ static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *s
         *steer = a->steer_rad;
         *rate = a->yaw_rate_radps;
         *has_rate = a->has_yaw_rate;
+        *bias_var = a->yaw_bias_var_radps2;
         return;
     }
     double f = (double)(t - a->stamp_us) / (double)(b->stamp_us - a->stamp_us);
@@ -45,6 +49,7 @@ static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *s
     *steer = a->steer_rad + f * (b->steer_rad - a->steer_rad);
     *has_rate = a->has_yaw_rate && b->has_yaw_rate;
     *rate = *has_rate ? a->yaw_rate_radps + f * (b->yaw_rate_radps - a->yaw_rate_radps) : 0.0;
+    *bias_var = b->yaw_bias_var_radps2;
 }
 
 /* One piece [t0, t1] with the controls at its midpoint: for controls linear in time the midpoint
@@ -54,11 +59,11 @@ static void integrate_piece(const cs_sync_t *s, const cs_params_t *p, cs_time_us
     if (t1 <= t0) {
         return;
     }
-    double v, steer, rate;
+    double v, steer, rate, bias_var;
     bool has_rate;
     cs_time_us_t mid = t0 + (t1 - t0) / 2;
-    controls_at(s, mid, &v, &steer, &rate, &has_rate);
-    double w = cs_motion_yaw_rate_radps(p, v, steer, has_rate, rate);
+    controls_at(s, mid, &v, &steer, &rate, &has_rate, &bias_var);
+    double w = cs_motion_yaw_rate_radps(p, v, steer, has_rate, rate, bias_var);
     cs_motion_t seg;
     cs_motion_arc(v, w, (double)(t1 - t0) * 1e-6, &seg);
     cs_motion_compose(acc, &seg);
@@ -121,8 +126,16 @@ cs_status_t cs_sync_check_frame(const cs_sync_t *sync, const cs_params_t *p, cs_
 }
 
 void cs_sync_advance(cs_sync_t *sync, const cs_params_t *p, cs_time_us_t t_us, cs_motion_t *out, bool *extrapolated) {
+    /* The mean acceleration since the last frame, from the speeds at both ends (per-sample
+     * differences of quantised wheel speeds would be mostly noise). */
+    double v0, v1, steer, rate, bias_var;
+    bool has_rate;
+    cs_time_us_t from_us = sync->have_frame ? sync->last_frame_us : sync->base_us;
+    controls_at(sync, from_us, &v0, &steer, &rate, &has_rate, &bias_var);
+    controls_at(sync, t_us, &v1, &steer, &rate, &has_rate, &bias_var);
     *out = sync->pending;
     integrate(sync, p, t_us, out);
+    out->accel_mps2 = t_us > from_us ? fabs(v1 - v0) / ((double)(t_us - from_us) * 1e-6) : 0.0;
     *extrapolated = t_us > entry(sync, sync->count - 1)->stamp_us;
     cs_motion_identity(&sync->pending);
     sync->base_us = t_us;

@@ -53,3 +53,20 @@ add_executable(ekf_probe ekf_probe.c)
 target_include_directories(ekf_probe PRIVATE ${PROJECT_SOURCE_DIR}/src)
 target_compile_options(ekf_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
 target_link_libraries(ekf_probe PRIVATE coneslam_core)
+
+# ---- dds (firmware/cs_dds.c) ------------------------------------------------------------------------
+if(TARGET coneslam_dds)
+  # The cone-sample decoder and validation, against samples serialised by Cyclone itself (in-process
+  # loopback) and by hand (XCDR2, big-endian, truncations).
+  cs_add_test(test_dds)
+  target_link_libraries(test_dds PRIVATE coneslam_dds)
+  # The interop probe driven by harness/tests/test_dds.py (a build target, not a ctest).
+  add_executable(dds_probe dds_probe.c)
+  target_include_directories(dds_probe PRIVATE ${PROJECT_SOURCE_DIR}/src)
+  target_compile_options(dds_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+  target_link_libraries(dds_probe PRIVATE coneslam_dds)
+  if(CS_SANITIZE)
+    # The sanitizers own the allocator: no malloc interposition (the probe then reports no counts).
+    target_compile_definitions(dds_probe PRIVATE CS_PROBE_NO_ALLOC_COUNT)
+  endif()
+endif()

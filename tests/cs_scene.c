@@ -170,7 +170,7 @@ void cs_scene_check_map(const cs_scene_t *scene, const cs_slam_t *slam, double t
     }
     double sum2 = 0.0;
     for (uint32_t k = 0; k < scene->n_cones; k++) {
-        double best = INFINITY;
+        double best = HUGE_VAL;
         uint32_t near = 0;
         for (uint32_t i = 0; i < n; i++) {
             double d = hypot(lms[i].x_m - scene->x_m[k], lms[i].y_m - scene->y_m[k]);
@@ -195,7 +195,7 @@ void cs_scene_check_map(const cs_scene_t *scene, const cs_slam_t *slam, double t
         }
     }
     for (uint32_t i = 0; i < n; i++) {
-        double best = INFINITY;
+        double best = HUGE_VAL;
         for (uint32_t k = 0; k < scene->n_cones; k++) {
             double d = hypot(lms[i].x_m - scene->x_m[k], lms[i].y_m - scene->y_m[k]);
             if (d < best) {

@@ -34,10 +34,10 @@ static void gating_and_one_to_one(void) {
     /* obs 0 fits slot 7 (d2 1) and slot 8 (d2 2); obs 1 fits slot 7 (d2 0.5) only; obs 2 is in no
      * gate but near (d2 12): ambiguous; obs 3 has nothing: new. */
     cs_assoc_pair_t pairs[] = {{0, 7, 1.0, 1.0}, {0, 8, 2.0, 1.0}, {1, 7, 0.5, 1.0}, {2, 9, 12.0, 1.0}};
-    double min_d2[4] = {1.0, 0.5, 12.0, INFINITY};
+    double min_d2[4] = {1.0, 0.5, 12.0, HUGE_VAL};
     uint32_t assign[4];
     cs_obs_fate_t fate[4];
-    cs_assoc_solve(&p, pairs, 4, 4, min_d2, assign, fate);
+    cs_assoc_solve(&p, NULL, pairs, 4, 4, min_d2, assign, fate);
     CS_CHECK_EQ_INT(fate[1], CS_OBS_MATCHED);
     CS_CHECK_EQ_INT(assign[1], 7);
     CS_CHECK_EQ_INT(fate[0], CS_OBS_MATCHED);
@@ -47,7 +47,7 @@ static void gating_and_one_to_one(void) {
     /* Two observations of one cone: the second is ambiguous, not a duplicate landmark. */
     cs_assoc_pair_t two[] = {{0, 3, 0.2, 1.0}, {1, 3, 0.4, 1.0}};
     double md[2] = {0.2, 0.4};
-    cs_assoc_solve(&p, two, 2, 2, md, assign, fate);
+    cs_assoc_solve(&p, NULL, two, 2, 2, md, assign, fate);
     CS_CHECK_EQ_INT(fate[0], CS_OBS_MATCHED);
     CS_CHECK_EQ_INT(fate[1], CS_OBS_AMBIGUOUS);
 }
@@ -186,6 +186,65 @@ static void lifecycle(void) {
     CS_CHECK(cs_lm_missed(&p, &lm));
 }
 
+/* The runner-up test: a match whose best free rival explains the detection almost as well is
+ * ambiguous (ignored); a rival another detection took is no rival. Far detections do not found. */
+static void ambiguity_and_found_range(void) {
+    cs_params_t p;
+    cs_params_default(&p);
+    p.assoc_ambiguity_d2 = 4.0;
+    uint32_t assign[3];
+    cs_obs_fate_t fate[3];
+    /* obs 0: slot 1 at d2 1, slot 2 at d2 3 (free): ambiguous. */
+    cs_assoc_pair_t a[] = {{0, 1, 1.0, 1.0}, {0, 2, 3.0, 1.0}};
+    double ma[1] = {1.0};
+    cs_assoc_solve(&p, NULL, a, 2, 1, ma, assign, fate);
+    CS_CHECK_EQ_INT(fate[0], CS_OBS_AMBIGUOUS);
+    CS_CHECK_EQ_INT(assign[0], CS_SLOT_NONE);
+    /* The same, but the rival 6 worse: matched. */
+    cs_assoc_pair_t b[] = {{0, 1, 1.0, 1.0}, {0, 2, 7.0, 1.0}};
+    cs_assoc_solve(&p, NULL, b, 2, 1, ma, assign, fate);
+    CS_CHECK_EQ_INT(fate[0], CS_OBS_MATCHED);
+    CS_CHECK_EQ_INT(assign[0], 1);
+    /* obs 0 fits slot 1 (d2 1) and slot 2 (d2 2); obs 1 fits slot 2 (d2 0.5): slot 2 is taken, so
+     * obs 0 keeps slot 1. */
+    cs_assoc_pair_t c[] = {{0, 1, 1.0, 1.0}, {0, 2, 2.0, 1.0}, {1, 2, 0.5, 1.0}};
+    double mc[2] = {1.0, 0.5};
+    cs_assoc_solve(&p, NULL, c, 3, 2, mc, assign, fate);
+    CS_CHECK_EQ_INT(fate[0], CS_OBS_MATCHED);
+    CS_CHECK_EQ_INT(assign[0], 1);
+    CS_CHECK_EQ_INT(fate[1], CS_OBS_MATCHED);
+    CS_CHECK_EQ_INT(assign[1], 2);
+    /* Off: the old greedy behaviour. */
+    p.assoc_ambiguity_d2 = 0.0;
+    cs_assoc_pair_t d[] = {{0, 1, 1.0, 1.0}, {0, 2, 3.0, 1.0}};
+    cs_assoc_solve(&p, NULL, d, 2, 1, ma, assign, fate);
+    CS_CHECK_EQ_INT(fate[0], CS_OBS_MATCHED);
+    /* Found range: with nothing near, a close detection founds, a far one is only ignored. */
+    p.obs_found_max_range_m = 10.0;
+    cs_obs_t obs[2];
+    memset(obs, 0, sizeof obs);
+    obs[0].range_m = 5.0;
+    obs[1].range_m = 12.0;
+    double none[2] = {HUGE_VAL, HUGE_VAL};
+    cs_assoc_solve(&p, obs, NULL, 0, 2, none, assign, fate);
+    CS_CHECK_EQ_INT(fate[0], CS_OBS_NEW);
+    CS_CHECK_EQ_INT(fate[1], CS_OBS_AMBIGUOUS);
+}
+
+/* The candidate search widens with range (cross-range sigma) and pose uncertainty, within a cap. */
+static void search_radius(void) {
+    cs_params_t p;
+    cs_params_default(&p);
+    double r0 = cs_assoc_search_radius_m(&p, 0.0, 0.0, 0.0);
+    double r5 = cs_assoc_search_radius_m(&p, 5.0, 0.0, 0.0);
+    double r15 = cs_assoc_search_radius_m(&p, 15.0, 0.0, 0.0);
+    CS_CHECK_NEAR(r0, p.assoc_search_radius_m, 1e-15);
+    CS_CHECK_NEAR(r5, p.assoc_search_radius_m + 3.0 * 5.0 * p.obs_sigma_bearing_rad, 1e-12);
+    CS_CHECK(r15 > r5);
+    CS_CHECK(cs_assoc_search_radius_m(&p, 5.0, 0.25, 0.0) > r5);
+    CS_CHECK(cs_assoc_search_radius_m(&p, 200.0, 100.0, 1.0) <= 4.0 * p.assoc_search_radius_m);
+}
+
 CS_TEST_MAIN(CS_CASE(colour_rules), CS_CASE(gating_and_one_to_one), CS_CASE(mahalanobis),
              CS_CASE(grid_matches_brute_force), CS_CASE(landmark_converges), CS_CASE(visibility),
-             CS_CASE(lifecycle))
+             CS_CASE(lifecycle), CS_CASE(ambiguity_and_found_range), CS_CASE(search_radius))

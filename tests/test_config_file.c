@@ -330,7 +330,7 @@ static void unknown_section_or_key(void) {
                            "[fastslam]?"));
     CS_CHECK(fails_exactly("# x\n[vehicel]\nwheelbase_m = 2\n",
                            "<string>:2: unknown section [vehicel]; did you mean [vehicle]?"));
-    CS_CHECK(fails_exactly("[can]\n", "<string>:1: unknown section [can]")); /* even with no keys */
+    CS_CHECK(fails_exactly("[lidar]\n", "<string>:1: unknown section [lidar]")); /* even with no keys */
     CS_CHECK(fails_with("[ vehicle ]\n", ":1: unknown section [ vehicle ]", NULL));
     CS_CHECK(fails_with("[Vehicle]\nwheelbase_m = 2\n", ":1: unknown section [Vehicle]", "[vehicle]"));
     CS_CHECK(fails_with("frobnicate = 1\n", ":1: unknown key 'frobnicate' outside any section", NULL));

@@ -244,7 +244,7 @@ static void test_wrap_accuracy(void) {
 #define CHECK_CANON_NAN(expr) CS_CHECK(bits_of(expr) == CANON_NAN)
 
 static void test_trig_special(void) {
-    double inf = (double)INFINITY;
+    double inf = (double)HUGE_VAL;
     double qnan = from_bits(UINT64_C(0xfff8000000000123)); /* a negative NaN with a payload */
     CHECK_BITS(cs_sin(0.0), 0.0);
     CHECK_BITS(cs_sin(-0.0), -0.0);
@@ -291,7 +291,7 @@ static void test_trig_special(void) {
 }
 
 static void test_atan2_special(void) {
-    double inf = (double)INFINITY;
+    double inf = (double)HUGE_VAL;
     double pi4 = CS_PI / 4.0, pi34 = 3.0 * CS_PI / 4.0;
     CHECK_BITS(cs_atan2(0.0, 0.0), 0.0);
     CHECK_BITS(cs_atan2(-0.0, 0.0), -0.0);
@@ -331,7 +331,7 @@ static void test_atan2_special(void) {
 }
 
 static void test_exp_log_special(void) {
-    double inf = (double)INFINITY;
+    double inf = (double)HUGE_VAL;
     CHECK_BITS(cs_exp(0.0), 1.0);
     CHECK_BITS(cs_exp(-0.0), 1.0);
     CHECK_BITS(cs_exp(inf), inf);
@@ -372,16 +372,16 @@ static void test_exp_log_special(void) {
 static void test_sqrt_hypot(void) {
     CHECK_BITS(cs_sqrt(4.0), 2.0);
     CHECK_BITS(cs_sqrt(-0.0), -0.0);
-    CHECK_BITS(cs_sqrt((double)INFINITY), (double)INFINITY);
+    CHECK_BITS(cs_sqrt((double)HUGE_VAL), (double)HUGE_VAL);
     CHECK_CANON_NAN(cs_sqrt(-1.0));
-    CHECK_CANON_NAN(cs_sqrt(-(double)INFINITY));
+    CHECK_CANON_NAN(cs_sqrt(-(double)HUGE_VAL));
     CHECK_CANON_NAN(cs_sqrt(from_bits(UINT64_C(0x7ff0000000000001))));
     CHECK_BITS(cs_sqrt(2.0), sqrt(2.0));
     CHECK_BITS(cs_hypot2(3.0, 4.0), 5.0);
     CHECK_BITS(cs_hypot2(-3.0, 0.0), 3.0);
     CHECK_BITS(cs_hypot2(0.0, -0.0), 0.0);
     CHECK_CANON_NAN(cs_hypot2((double)NAN, 1.0));
-    CHECK_BITS(cs_hypot2((double)INFINITY, 1.0), (double)INFINITY);
+    CHECK_BITS(cs_hypot2((double)HUGE_VAL, 1.0), (double)HUGE_VAL);
 }
 
 /* ---- identities ------------------------------------------------------------------------------ */
@@ -435,7 +435,7 @@ static void test_wrap_special(void) {
     CS_CHECK_NEAR(cs_wrap_pi(1e6), 1e6 - 159155.0 * CS_TWO_PI, 1e-9);
     CS_CHECK_NEAR(cs_wrap_pi(0.5 + 100.0 * CS_TWO_PI), 0.5, 1e-13);
     CS_CHECK_NEAR(cs_wrap_pi(-0.5 - 100.0 * CS_TWO_PI), -0.5, 1e-13);
-    CHECK_CANON_NAN(cs_wrap_pi((double)INFINITY));
+    CHECK_CANON_NAN(cs_wrap_pi((double)HUGE_VAL));
     CHECK_CANON_NAN(cs_wrap_pi((double)NAN));
     /* in range and idempotent for every finite input */
     rng_t r = {8};
@@ -468,7 +468,7 @@ static uint64_t fnv1a_double(uint64_t h, double v) {
 }
 
 static double golden_input(rng_t *r, int i) {
-    static const double specials[] = {0.0, -0.0, (double)INFINITY, -(double)INFINITY, (double)NAN,
+    static const double specials[] = {0.0, -0.0, (double)HUGE_VAL, -(double)HUGE_VAL, (double)NAN,
                                       0x1p-1074, -0x1p-1074, 0x1p-1022, DBL_MAX, -DBL_MAX, 1.0, -1.0,
                                       CS_PI, -CS_PI, CS_HALF_PI, CS_TWO_PI, 709.78, -745.13, 1e6,
                                       0x1p20, 1e22, 0.5, 2.0, 1.5};

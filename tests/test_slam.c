@@ -223,5 +223,37 @@ static void bad_arguments(void) {
     CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_FASTSLAM2, &p, start, 1), CS_E_ARG);
 }
 
+/* A cone seen blue and then, now and then, with a swapped (yellow) tag: the swapped detections do not
+ * found a second landmark beside it; the map keeps one blue cone. */
+static void swapped_colour_makes_no_duplicate(cs_algorithm_t algo) {
+    cs_params_t p;
+    cs_params_default(&p);
+    cs_pose_t start = {0, 0, 0};
+    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, algo, &p, start, 5), CS_OK);
+    for (int i = 0; i < 30; i++) {
+        cs_odom_sample_t o = {0};
+        o.stamp_us = (cs_time_us_t)i * 66000;
+        CS_CHECK_EQ_INT(cs_slam_add_odometry(&g_slam, &o), CS_OK);
+        cs_cone_obs_t c = {6.0, 1.5, (i % 5 == 4) ? CS_TAG_YELLOW : CS_TAG_BLUE};
+        cs_frame_t f = {o.stamp_us, 1, &c};
+        CS_CHECK_EQ_INT(cs_slam_add_frame(&g_slam, &f), CS_OK);
+    }
+    CS_CHECK_EQ_INT(cs_slam_map_count(&g_slam), 1);
+    CS_CHECK_EQ_INT(cs_slam_counters(&g_slam)->landmarks_created, 1);
+    cs_map_iter_t it = {0};
+    cs_landmark_t lm;
+    CS_CHECK(cs_slam_map_next(&g_slam, &it, &lm));
+    CS_CHECK_EQ_INT(lm.tag, CS_TAG_BLUE);
+}
+
+static void swapped_colour_fastslam(void) {
+    swapped_colour_makes_no_duplicate(CS_ALGO_FASTSLAM2);
+}
+
+static void swapped_colour_ekf(void) {
+    swapped_colour_makes_no_duplicate(CS_ALGO_EKF);
+}
+
 CS_TEST_MAIN(CS_CASE(closed_loop_fastslam), CS_CASE(closed_loop_ekf), CS_CASE(deterministic_fastslam),
-             CS_CASE(deterministic_ekf), CS_CASE(map_changes), CS_CASE(frame_over_capacity), CS_CASE(bad_arguments))
+             CS_CASE(deterministic_ekf), CS_CASE(map_changes), CS_CASE(frame_over_capacity), CS_CASE(bad_arguments),
+             CS_CASE(swapped_colour_fastslam), CS_CASE(swapped_colour_ekf))

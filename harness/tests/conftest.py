@@ -25,3 +25,9 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ANN0
                               terminalreporter.stats.get("failed", []) + terminalreporter.stats.get("xfailed", [])):
         terminalreporter.write_sep("=", "accuracy bars (out/accuracy/summary.md)")
         terminalreporter.write_line(table.read_text())
+
+
+def pytest_configure(config):  # noqa: ANN001 - pytest hook
+    """Markers (no pytest.ini / pyproject at the repo root: registered here)."""
+    config.addinivalue_line("markers", "vcan: needs a live SocketCAN interface vcan0 (scripts/vm-test.sh runs these "
+                                       "in a VM on hosts without CAN; on Linux with CAN: pytest -m vcan)")

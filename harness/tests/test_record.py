@@ -128,8 +128,9 @@ def test_cones_jsonl_parses_in_delivery_order(run_a) -> None:
     prev_t = -math.inf
     for line, frame in zip(lines, res.cone_frames):
         obj = json.loads(line)
-        assert set(obj) == {"t", "cones"}
+        assert set(obj) == {"t", "t_rx", "cones"}  # t_rx: delivery time, written by default
         assert obj["t"] == pytest.approx(frame.stamp_us / 1e6, abs=1e-6) and obj["t"] >= prev_t
+        assert obj["t_rx"] == pytest.approx(frame.delivery_us / 1e6, abs=1e-6) and obj["t_rx"] >= obj["t"]
         prev_t = obj["t"]
         xy = np.array([[c["x"], c["y"]] for c in obj["cones"]]).reshape(-1, 2)
         assert np.allclose(xy, frame.xy_m, atol=5e-5)  # written to 0.1 mm

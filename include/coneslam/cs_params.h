@@ -26,6 +26,7 @@ typedef struct {
 
     /* --- motion noise: sigmas that grow with distance travelled and with turning --- */
     double noise_along_per_m;        /* sigma along track per metre driven (m/m) */
+    double noise_along_per_mps2;     /* more sigma along track per metre, per m/s^2 of acceleration (slip) */
     double noise_cross_per_m;        /* sigma across track per metre driven (m/m) */
     double noise_yaw_per_m;          /* sigma heading per metre driven (rad/m) */
     double noise_yaw_per_rad;        /* sigma heading per radian turned (rad/rad) */
@@ -33,6 +34,9 @@ typedef struct {
     double noise_floor_rad;          /* sigma added to heading every prediction (rad) */
     double steer_sigma_rad;          /* steering measurement sigma, weights kinematic yaw rate */
     double yaw_rate_sigma_radps;     /* gyro sigma, weights a measured yaw rate when present */
+    double gyro_bias_sigma_radps;    /* prior sigma of the gyro bias; 0 turns bias estimation off */
+    double gyro_bias_walk_radps;     /* random walk of the gyro bias per sqrt(second) (rad/s/sqrt(s)) */
+    double gyro_bias_max_lat_accel_mps2; /* the bias is learnt only below this lateral acceleration */
 
     /* --- sensor sync --- */
     int64_t sync_max_extrapolation_us; /* frame stamp may lead the newest odometry by at most this */
@@ -43,11 +47,14 @@ typedef struct {
     double obs_min_range_m;          /* closer detections are rejected (bearing is singular at 0) */
     double obs_max_range_m;          /* farther detections are rejected; also the visibility range */
     double obs_fov_rad;              /* full horizontal field of view, for the life-cycle's visibility */
+    double obs_found_max_range_m;    /* only detections this close found a landmark (far ones only update) */
 
     /* --- data association --- */
     double assoc_gate_chi2;          /* Mahalanobis^2 under which an observation updates a landmark */
     double new_landmark_chi2;        /* Mahalanobis^2 over which (to every landmark) it creates one */
     double assoc_search_radius_m;    /* Euclidean radius in which candidates are looked for */
+    double assoc_ambiguity_d2;       /* a match needs the runner-up this much Mahalanobis^2 worse, or is ambiguous */
+    double assoc_tag_mismatch_d2;    /* Mahalanobis^2 penalty of matching a landmark of another colour */
     double grid_cell_m;              /* spatial hash cell edge */
 
     /* --- landmark life-cycle --- */

@@ -33,15 +33,27 @@ typedef struct {
     double dyaw_rad;
     double dist_m;    /* path length driven (absolute) */
     double turn_rad;  /* heading change accumulated (absolute) */
+    double accel_mps2; /* mean longitudinal acceleration over the motion (absolute): wheel slip grows with it */
 } cs_motion_t;
 
 typedef struct {
     cs_time_us_t stamp_us;
     double speed_mps;
     double steer_rad;
-    double yaw_rate_radps;
+    double yaw_rate_radps;      /* gyro rate, bias-corrected by cs_gyro_bias_t when it is estimated */
     bool has_yaw_rate;
+    double yaw_bias_var_radps2; /* variance of the bias correction: adds to the gyro's own */
 } cs_odom_entry_t;
+
+/* Online gyro bias: a scalar Kalman filter (random-walk bias) fed with gyro minus the kinematic yaw
+ * rate, which is unbiased while the tyres roll (light cornering) and exact at standstill. */
+typedef struct {
+    double bias_radps;
+    double var_radps2;
+    cs_time_us_t last_us;
+    bool have_last;
+    uint32_t n_updates;
+} cs_gyro_bias_t;
 
 typedef struct {
     cs_odom_entry_t ring[CS_ODOM_RING_LEN];
@@ -149,6 +161,7 @@ typedef struct {
     /* per-frame scratch */
     uint32_t cand[CS_MAX_CONES_PER_FRAME][CS_MAX_CANDIDATES];
     uint32_t n_cand[CS_MAX_CONES_PER_FRAME];
+    double cand_r2_m2[CS_MAX_CONES_PER_FRAME]; /* a particle skips candidates farther than this from the detection */
     uint32_t new_slot[CS_MAX_CONES_PER_FRAME];
     uint32_t visible[CS_MAX_VISIBLE];
     uint32_t n_visible;
@@ -197,6 +210,7 @@ typedef struct {
     cs_params_t params;
     cs_counters_t counters;
     cs_sync_t sync;
+    cs_gyro_bias_t gyro_bias;
     cs_rng_t rng;
     cs_pose_estimate_t estimate;
     uint32_t change_cursor;

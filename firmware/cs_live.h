@@ -1,0 +1,30 @@
+/*
+ * The live node: SocketCAN in, Cyclone DDS in and out, in one single-threaded deterministic loop.
+ *
+ * Each cycle waits (poll) at most loop_period_ms for the CAN socket or the DDS reader, then drains a
+ * bounded burst of each, CAN first: every CAN frame goes through the DBC codec to the core as it is read
+ * (kernel receive stamps, in kernel order), every cone sample is validated by the DDS adapter and handed
+ * to the core; the core fuses a frame at its own stamp with the odometry it holds. Outputs are published
+ * at their configured rates. With record_dir set, everything consumed is written as a run directory, in
+ * consumption order, so `coneslam-node --replay` of it feeds the core the same calls and reproduces the
+ * final map bit for bit (each cone line's t_rx is the stamp of the last CAN frame consumed before it).
+ */
+#ifndef CONESLAM_FW_CS_LIVE_H
+#define CONESLAM_FW_CS_LIVE_H
+
+#include <stdbool.h>
+
+#include "cs_config_file.h"
+
+typedef struct {
+    const char *out_dir;       /* final map.csv, poses.csv, stats.json here when not NULL */
+    const char *config_path;   /* for the log */
+    bool dds_loopback;         /* confine DDS to loopback (tests) instead of CYCLONEDDS_URI / defaults */
+    double duration_s;         /* stop after this long (0: until SIGINT/SIGTERM) */
+} cs_live_opts_t;
+
+/* Runs until a signal (or the duration). Returns the process exit status: 0, or 3 when the CAN
+ * interface or DDS could not be opened at start (with a clear message on stderr). */
+int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts);
+
+#endif

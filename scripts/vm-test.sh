@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# Runs the live CAN tests (pytest -m vcan) inside a virtme-ng VM with vcan0 up (scripts/vm-run.sh), for
+# hosts whose kernel has no CAN. Builds the probe on the host first; the guest runs the project's venv.
+# Results: out/vm-test/junit.xml, out/vm-test/pytest.log, the probes' logs under out/socketcan/, the
+# VM's console and timings under out/vm/.
+#
+#   scripts/vm-test.sh                       every test marked vcan in harness/tests
+#   scripts/vm-test.sh -k down_up -x         extra pytest arguments go after the selection
+#
+# On a host where CAN works (ip link add dev vcan0 type vcan succeeds: a normal Linux box, the car),
+# no VM is needed: .venv/bin/python -m pytest -m vcan harness/tests (as root for the down/up tests).
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+cd "$root"
+build="${CS_BUILD_DIR:-$root/build}"
+if [ ! -f "$build/CMakeCache.txt" ]; then
+  echo "vm-test: no CMake build in $build: run scripts/setup.sh (or set CS_BUILD_DIR)" >&2
+  exit 2
+fi
+echo "vm-test: building socketcan_probe in $build" >&2
+timeout 600 cmake --build "$build" --target socketcan_probe >&2
+
+results="$root/out/vm-test"
+mkdir -p "$results"
+rm -f "$results/junit.xml" "$results/pytest.log"
+export CS_BUILD_DIR="$build"
+export CS_VM_CMD_TIMEOUT="${CS_VM_CMD_TIMEOUT:-600}"
+# Only the files that hold vcan tests are collected: importing the whole suite costs ~40 s on the
+# emulated CPU. The marker still does the selecting.
+mapfile -t files < <(grep -l -E '^@pytest\.mark\.vcan|pytestmark.*vcan' harness/tests/test_*.py)
+if [ ${#files[@]} -eq 0 ]; then
+  echo "vm-test: no test marked vcan in harness/tests" >&2
+  exit 2
+fi
+set +e
+"$root/scripts/vm-run.sh" bash -c \
+  'r=$1; shift; python -m pytest -m vcan -p no:cacheprovider -rs -v --junitxml="$r/junit.xml" "$@" 2>&1 | tee "$r/pytest.log"; exit "${PIPESTATUS[0]}"' \
+  vm-test "$results" "${files[@]}" "$@"
+rc=$?
+set -e
+if [ "$rc" -ne 0 ]; then
+  echo "vm-test: FAILED (exit $rc); pytest log: $results/pytest.log; probe logs: $root/out/socketcan/" >&2
+else
+  echo "vm-test: passed; pytest log: $results/pytest.log; junit: $results/junit.xml" >&2
+fi
+exit "$rc"
