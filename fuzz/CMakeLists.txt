@@ -3,7 +3,7 @@
 #  - always: with standalone_main.c, run by ctest over the seed corpus in fuzz/corpus/<name>/ (and so
 #    under ASan+UBSan in the sanitizer build);
 #  - with -DCS_FUZZ=ON and clang: as libFuzzer binaries (scripts/fuzz.sh runs them for a while).
-set(CS_FUZZ_TARGETS can_line cones_line config can_frame)
+set(CS_FUZZ_TARGETS can_line cones_line config can_frame dds_cones)
 foreach(t ${CS_FUZZ_TARGETS})
   if(CS_FUZZ)
     add_executable(fuzz_${t} fuzz_${t}.c)
@@ -16,5 +16,5 @@ foreach(t ${CS_FUZZ_TARGETS})
     endif()
   endif()
   target_compile_options(fuzz_${t} PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
-  target_link_libraries(fuzz_${t} PRIVATE coneslam_fw coneslam_fwconfig)
+  target_link_libraries(fuzz_${t} PRIVATE coneslam_fw coneslam_fwconfig coneslam_dds)
 endforeach()

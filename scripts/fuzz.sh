@@ -14,8 +14,8 @@ fi
 build="$root/build-fuzz"
 CC=clang-14 CXX=clang++-14 cmake -S "$root" -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCS_FUZZ=ON \
   -DCS_BUILD_TESTS=OFF -DCS_BUILD_BENCH=OFF -DPython3_EXECUTABLE="$root/.venv/bin/python" >/dev/null
-cmake --build "$build" -j "$(nproc)" --target fuzz_can_line fuzz_cones_line fuzz_config fuzz_can_frame
-for t in can_line cones_line config can_frame; do
+cmake --build "$build" -j "$(nproc)" --target fuzz_can_line fuzz_cones_line fuzz_config fuzz_can_frame fuzz_dds_cones
+for t in can_line cones_line config can_frame dds_cones; do
   mkdir -p "$build/corpus/$t"
   echo "== fuzz_$t for ${secs}s =="
   (cd "$build" && "./fuzz/fuzz_$t" -max_total_time="$secs" -print_final_stats=1 "corpus/$t" "$root/fuzz/corpus/$t" 2>&1 \

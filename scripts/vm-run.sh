@@ -10,7 +10,7 @@
 #   CS_VM_KERNEL=/boot/vmlinuz-...   kernel image (default: the newest /boot/vmlinuz-*-amd64)
 #   CS_VM_TIMEOUT=900                seconds for the whole VM (boot + command)
 #   CS_VM_CMD_TIMEOUT=600            seconds for the command inside the guest
-#   CS_VM_MEMORY=2G  CS_VM_CPUS=2
+#   CS_VM_MEMORY=2G  CS_VM_CPUS=1        (one vCPU: under TCG on this 2-core machine, 2 were slower)
 #   CS_VM_LOG_DIR=out/vm/<stamp>     where console.log, guest.log and timings.json go
 # Every CS_* variable of the caller is exported into the guest as it is.
 # Installs what is missing: virtme-ng (pinned in harness/requirements.txt) into the project venv, and
@@ -110,7 +110,7 @@ log "kernel $kernel; logs in $log_dir"
 t_vng=$(date +%s.%N)
 set +e
 PATH="$venv/bin:$PATH" timeout -k 20 "${CS_VM_TIMEOUT:-900}" \
-  vng --disable-kvm -r "$kernel" --memory "${CS_VM_MEMORY:-2G}" --cpus "${CS_VM_CPUS:-2}" --user root \
+  vng --disable-kvm -r "$kernel" --memory "${CS_VM_MEMORY:-2G}" --cpus "${CS_VM_CPUS:-1}" --user root \
       --rwdir "$root/out" --rwdir "$scratch" --cwd "$PWD" --exec "$inner" \
       < /dev/null 2>&1 | tee "$log_dir/console.log"
 vng_rc=${PIPESTATUS[0]}

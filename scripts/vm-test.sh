@@ -6,6 +6,8 @@
 #
 #   scripts/vm-test.sh                       every test marked vcan in harness/tests
 #   scripts/vm-test.sh -k down_up -x         extra pytest arguments go after the selection
+#   scripts/vm-test.sh harness/tests/test_socketcan.py   given paths replace the default file list
+#   CS_VM_TEST_TARGETS="socketcan_probe" scripts/vm-test.sh   build only these targets (default: all)
 #
 # On a host where CAN works (ip link add dev vcan0 type vcan succeeds: a normal Linux box, the car),
 # no VM is needed: .venv/bin/python -m pytest -m vcan harness/tests (as root for the down/up tests).
@@ -17,8 +19,14 @@ if [ ! -f "$build/CMakeCache.txt" ]; then
   echo "vm-test: no CMake build in $build: run scripts/setup.sh (or set CS_BUILD_DIR)" >&2
   exit 2
 fi
-echo "vm-test: building socketcan_probe in $build" >&2
-timeout 600 cmake --build "$build" --target socketcan_probe >&2
+targets=${CS_VM_TEST_TARGETS:-}
+echo "vm-test: building ${targets:-everything} in $build" >&2
+if [ -n "$targets" ]; then
+  # shellcheck disable=SC2086 # a list of target names
+  timeout 900 cmake --build "$build" --target $targets >&2
+else
+  timeout 900 cmake --build "$build" >&2
+fi
 
 results="$root/out/vm-test"
 mkdir -p "$results"
@@ -27,10 +35,18 @@ export CS_BUILD_DIR="$build"
 export CS_VM_CMD_TIMEOUT="${CS_VM_CMD_TIMEOUT:-600}"
 # Only the files that hold vcan tests are collected: importing the whole suite costs ~40 s on the
 # emulated CPU. The marker still does the selecting.
-mapfile -t files < <(grep -l -E '^@pytest\.mark\.vcan|pytestmark.*vcan' harness/tests/test_*.py)
-if [ ${#files[@]} -eq 0 ]; then
-  echo "vm-test: no test marked vcan in harness/tests" >&2
-  exit 2
+user_paths=0
+for a in "$@"; do
+  case "$a" in -*) continue ;; esac
+  if [ -e "${a%%::*}" ]; then user_paths=1; fi
+done
+files=()
+if [ "$user_paths" -eq 0 ]; then
+  mapfile -t files < <(grep -l -E '^@pytest\.mark\.vcan|pytestmark.*vcan' harness/tests/test_*.py)
+  if [ ${#files[@]} -eq 0 ]; then
+    echo "vm-test: no test marked vcan in harness/tests" >&2
+    exit 2
+  fi
 fi
 set +e
 "$root/scripts/vm-run.sh" bash -c \
@@ -39,7 +55,7 @@ set +e
 rc=$?
 set -e
 if [ "$rc" -ne 0 ]; then
-  echo "vm-test: FAILED (exit $rc); pytest log: $results/pytest.log; probe logs: $root/out/socketcan/" >&2
+  echo "vm-test: FAILED (exit $rc); pytest log: $results/pytest.log; per-test logs under $root/out/ (e.g. out/socketcan/)" >&2
 else
   echo "vm-test: passed; pytest log: $results/pytest.log; junit: $results/junit.xml" >&2
 fi
