@@ -153,19 +153,9 @@ static void map_changes(void) {
             CS_CHECK(ch[i].landmark.id != ch[j].landmark.id);
         }
     }
-    /* Drive on with a tiny threshold: landmarks seen again come back as UPDATED. */
+    /* Nothing changed since the last read: nothing to report, whatever the threshold. */
     g_slam.params.map_update_threshold_m = 1e-6;
-    cfg.laps = 1.0;
-    cs_scene_t *s2 = &g_scene;
-    (void)s2;
-    uint32_t updated = 0, removed = 0, added = 0;
-    /* Feed a few more frames by hand from a pose on the ring. */
-    cs_pose_estimate_t est;
-    CS_IGNORE(cs_slam_get_pose(&g_slam, &est));
     CS_CHECK_EQ_INT(cs_slam_changes(&g_slam, ch, CS_MAX_LANDMARKS, &n), CS_OK);
-    (void)updated;
-    (void)removed;
-    (void)added;
     CS_CHECK_EQ_INT(n, 0);
     /* A landmark that disappears is REMOVED: force it by reinitialising (empty map). */
     CS_CHECK_EQ_INT(cs_slam_init(&g_slam2, CS_ALGO_FASTSLAM2, &p, g_scene.start, 2), CS_OK);
@@ -175,6 +165,58 @@ static void map_changes(void) {
     for (uint32_t i = 0; i < n; i++) {
         CS_CHECK_EQ_INT(ch[i].kind, CS_CHANGE_REMOVED);
     }
+}
+
+typedef struct {
+    cs_slam_t *slam;
+    uint32_t kinds[3];
+    uint32_t max_per_read;
+} change_log_t;
+
+static void read_changes(void *ctx, const cs_slam_t *slam, cs_time_us_t stamp_us, const cs_pose_t *truth,
+                         uint32_t n_cones) {
+    (void)slam;
+    (void)stamp_us;
+    (void)truth;
+    (void)n_cones;
+    change_log_t *log = ctx;
+    static cs_map_change_t buf[CS_MAX_LANDMARKS];
+    uint32_t n;
+    if (cs_slam_changes(log->slam, buf, CS_MAX_LANDMARKS, &n) != CS_OK) {
+        return;
+    }
+    for (uint32_t i = 0; i < n; i++) {
+        log->kinds[buf[i].kind]++;
+    }
+    if (n > log->max_per_read) {
+        log->max_per_read = n;
+    }
+}
+
+static void map_updates_while_driving(void) {
+    /* Read the changes after every frame, as the node's publisher does: every landmark first comes as
+     * NEW, landmarks that move by more than the threshold as UPDATED; a big threshold silences UPDATED. */
+    cs_scene_config_t cfg;
+    cs_scene_default_config(&cfg);
+    cfg.laps = 1.0;
+    cs_scene_build(&g_scene, &cfg);
+    cs_params_t p;
+    cs_scene_params(&g_scene, &p);
+    p.map_update_threshold_m = 0.01;
+    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, g_scene.start, 3), CS_OK);
+    change_log_t fine = {&g_slam, {0, 0, 0}, 0};
+    (void)cs_scene_run(&g_scene, &g_slam, read_changes, &fine, NULL, NULL, 0);
+    CS_CHECK(fine.kinds[CS_CHANGE_NEW] >= g_scene.n_cones);
+    CS_CHECK(fine.kinds[CS_CHANGE_UPDATED] > g_scene.n_cones); /* estimates keep improving: many updates */
+    p.map_update_threshold_m = 10.0;
+    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, g_scene.start, 3), CS_OK);
+    change_log_t coarse = {&g_slam, {0, 0, 0}, 0};
+    (void)cs_scene_run(&g_scene, &g_slam, read_changes, &coarse, NULL, NULL, 0);
+    CS_CHECK_EQ_INT(coarse.kinds[CS_CHANGE_NEW], fine.kinds[CS_CHANGE_NEW]);
+    CS_CHECK_EQ_INT(coarse.kinds[CS_CHANGE_UPDATED], 0);
+    printf("  threshold 0.01 m: %u NEW, %u UPDATED, %u REMOVED; threshold 10 m: %u UPDATED\n",
+           fine.kinds[CS_CHANGE_NEW], fine.kinds[CS_CHANGE_UPDATED], fine.kinds[CS_CHANGE_REMOVED],
+           coarse.kinds[CS_CHANGE_UPDATED]);
 }
 
 static void frame_over_capacity(void) {
@@ -255,5 +297,5 @@ static void swapped_colour_ekf(void) {
 }
 
 CS_TEST_MAIN(CS_CASE(closed_loop_fastslam), CS_CASE(closed_loop_ekf), CS_CASE(deterministic_fastslam),
-             CS_CASE(deterministic_ekf), CS_CASE(map_changes), CS_CASE(frame_over_capacity), CS_CASE(bad_arguments),
+             CS_CASE(deterministic_ekf), CS_CASE(map_changes), CS_CASE(map_updates_while_driving), CS_CASE(frame_over_capacity), CS_CASE(bad_arguments),
              CS_CASE(swapped_colour_fastslam), CS_CASE(swapped_colour_ekf))
