@@ -230,6 +230,34 @@ static bool read_file(const char *path, text_t *t) {
     return true;
 }
 
+/* Lines of a loaded file: the next one (without '\n' and trailing '\r' / spaces) and its 1-based number;
+ * blank lines are skipped. False at the end. */
+typedef struct {
+    const text_t *t;
+    size_t pos;
+    uint64_t lineno;
+} lines_t;
+
+static bool next_line(lines_t *it, const char **line, size_t *len) {
+    while (it->pos < it->t->len) {
+        size_t end = it->pos;
+        while (end < it->t->len && it->t->data[end] != '\n') {
+            end++;
+        }
+        it->lineno++;
+        *line = it->t->data + it->pos;
+        *len = end - it->pos;
+        it->pos = end + 1;
+        while (*len > 0 && ((*line)[*len - 1] == '\r' || (*line)[*len - 1] == ' ')) {
+            (*len)--;
+        }
+        if (*len > 0) {
+            return true;
+        }
+    }
+    return false;
+}
+
 static bool grow(void **p, uint32_t *cap, uint32_t need, size_t elem) {
     if (need <= *cap) {
         return true;
@@ -254,20 +282,11 @@ static bool load_can(cs_replay_t *r, const char *path, char *err, size_t err_len
         return false;
     }
     uint32_t cap = 0;
-    size_t pos = 0;
-    uint64_t lineno = 0;
-    while (pos < t.len) {
-        size_t end = pos;
-        while (end < t.len && t.data[end] != '\n') {
-            end++;
-        }
-        lineno++;
-        const char *line = t.data + pos;
-        size_t len = end - pos;
-        pos = end + 1;
-        if (len == 0 || (len == 1 && line[0] == '\r')) {
-            continue;
-        }
+    lines_t it = {&t, 0, 0};
+    const char *line;
+    size_t len;
+    while (next_line(&it, &line, &len)) {
+        uint64_t lineno = it.lineno;
         r->counters.can_lines++;
         cs_replay_can_t f;
         bool skipped;
@@ -303,23 +322,11 @@ static bool load_cones(cs_replay_t *r, const char *path, char *err, size_t err_l
     }
     static cs_cone_obs_t line_cones[CS_REPLAY_MAX_CONES_PER_LINE];
     uint32_t fcap = 0, ccap = 0;
-    size_t pos = 0;
-    uint64_t lineno = 0;
-    while (pos < t.len) {
-        size_t end = pos;
-        while (end < t.len && t.data[end] != '\n') {
-            end++;
-        }
-        lineno++;
-        const char *line = t.data + pos;
-        size_t len = end - pos;
-        pos = end + 1;
-        while (len > 0 && (line[len - 1] == '\r' || line[len - 1] == ' ')) {
-            len--;
-        }
-        if (len == 0) {
-            continue;
-        }
+    lines_t it = {&t, 0, 0};
+    const char *line;
+    size_t len;
+    while (next_line(&it, &line, &len)) {
+        uint64_t lineno = it.lineno;
         r->counters.cones_lines++;
         cs_replay_frame_t fr;
         uint32_t n, bad, over;
