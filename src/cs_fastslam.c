@@ -153,8 +153,10 @@ void cs_fs_init(cs_slam_t *slam, cs_pose_t start) {
     fs->neff = (double)fs->n_particles;
     fs->hi_block = 0;
     fs->mark_counter = 0;
+    fs->pred_counter = 0;
     for (uint32_t i = 0; i < CS_MAX_LANDMARKS; i++) {
         fs->hit_mark[i] = 0;
+        fs->pred_mark[i] = 0;
     }
     for (uint32_t i = 0; i < fs->n_particles; i++) {
         for (int a = 0; a < 2; a++) {
@@ -297,6 +299,15 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
 
     /* Association at the predicted pose, with the motion's uncertainty in the gate. */
     uint32_t n_pairs = 0;
+    uint32_t n_pred = 0;
+    if (++fs->pred_counter == 0) {
+        /* Wrapped after 2^32 particle updates: forget every old mark once. */
+        for (uint32_t i = 0; i < CS_MAX_LANDMARKS; i++) {
+            fs->pred_mark[i] = 0;
+        }
+        fs->pred_counter = 1;
+    }
+    const uint32_t pred_mark = fs->pred_counter;
     double ps, pc;
     cs_sincos(pred.yaw_rad, &ps, &pc);
     for (uint32_t k = 0; k < n_obs; k++) {
@@ -318,13 +329,25 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
             /* Another colour still counts against founding a duplicate (tags swap), and may match
              * at a penalty. */
             double tag_d2 = cs_tag_compatible(obs[k].tag, cs_lm_tag(lm)) ? 0.0 : p->assoc_tag_mismatch_d2;
-            double zr, zb, hx[2][3], hm[2][2], r[2][2], s[2][2];
-            if (!cs_obs_predict(&pred, lm->mx_m, lm->my_m, &zr, &zb, hx, hm)) {
+            if (fs->pred_mark[slot] != pred_mark) {
+                /* First time this particle meets this landmark in this frame: predict it once. */
+                uint32_t ci = n_pred++;
+                fs->pred_mark[slot] = pred_mark;
+                fs->pred_idx[slot] = (uint16_t)ci;
+                double hx[2][3], hm[2][2], r[2][2];
+                fs->pred[ci].ok = cs_obs_predict(&pred, lm->mx_m, lm->my_m, &fs->pred[ci].zr_m, &fs->pred[ci].zb_rad,
+                                                 hx, hm);
+                if (fs->pred[ci].ok) {
+                    cs_obs_noise(p, obs[k].range_m, r);
+                    innovation_cov(hx, q, hm, lm, r, fs->pred[ci].s);
+                }
+            }
+            uint32_t ci = fs->pred_idx[slot];
+            if (!fs->pred[ci].ok) {
                 continue;
             }
-            cs_obs_noise(p, obs[k].range_m, r);
-            innovation_cov(hx, q, hm, lm, r, s);
-            double nu[2] = {obs[k].range_m - zr, cs_wrap_pi(obs[k].bearing_rad - zb)};
+            double (*s)[2] = fs->pred[ci].s;
+            double nu[2] = {obs[k].range_m - fs->pred[ci].zr_m, cs_wrap_pi(obs[k].bearing_rad - fs->pred[ci].zb_rad)};
             double d2;
             if (!cs_mahalanobis2(s, nu, &d2, NULL)) {
                 continue;

@@ -168,6 +168,16 @@ typedef struct {
     double weights[CS_MAX_PARTICLES];
     uint32_t resample_idx[CS_MAX_PARTICLES];
     uint32_t hit_mark[CS_MAX_LANDMARKS];  /* == mark_counter: associated or founded in this particle's update */
+    /* Per-particle cache of a landmark's predicted measurement and innovation covariance: neighbouring
+     * cones share candidates, and neither depends on which observation asks (R is the same for all). */
+    uint32_t pred_mark[CS_MAX_LANDMARKS]; /* == pred_counter: pred_idx[slot] is valid for this particle */
+    uint16_t pred_idx[CS_MAX_LANDMARKS];
+    uint32_t pred_counter;
+    struct {
+        double zr_m, zb_rad;
+        double s[2][2];
+        bool ok;
+    } pred[CS_MAX_CONES_PER_FRAME * CS_MAX_CANDIDATES];
     uint32_t mark_counter;
     uint32_t hi_block;                    /* blocks at or above this have never held a landmark */
     cs_assoc_scratch_t scratch;
