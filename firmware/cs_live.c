@@ -74,28 +74,16 @@ typedef struct {
     const char *ifname;
 } recorder_t;
 
-static void print_us(FILE *f, int64_t t_us) {
-    long long s = t_us / 1000000, us = t_us % 1000000;
-    if (us < 0) {
-        s -= 1;
-        us += 1000000;
-    }
-    fprintf(f, "%lld.%06lld", s, us);
-}
-
 static bool recorder_open(recorder_t *r, const cs_node_config_t *cfg, char *err, size_t err_len) {
     memset(r, 0, sizeof *r);
     if (cfg->record_dir[0] == '\0') {
         return true;
     }
     char path[512];
-    cs_outputs_t tmp; /* reuse the outputs' directory creation */
-    if (!cs_outputs_open(&tmp, cfg->record_dir, 0.0, err, err_len)) {
+    if (!cs_mkdir_p(cfg->record_dir)) {
+        snprintf(err, err_len, "%s: cannot create: %s", cfg->record_dir, strerror(errno));
         return false;
     }
-    fclose(tmp.poses);
-    snprintf(path, sizeof path, "%s/poses.csv", cfg->record_dir);
-    remove(path);
     snprintf(path, sizeof path, "%s/can.log", cfg->record_dir);
     r->can = fopen(path, "w");
     snprintf(path, sizeof path, "%s/cones.jsonl", cfg->record_dir);
@@ -120,7 +108,7 @@ static void record_can(recorder_t *r, const cs_can_rx_t *f) {
         return;
     }
     fputc('(', r->can);
-    print_us(r->can, f->stamp_us);
+    cs_print_seconds(r->can, f->stamp_us);
     fprintf(r->can, ") %s %03X#", r->ifname, f->id);
     for (uint8_t i = 0; i < f->len; i++) {
         fprintf(r->can, "%02X", f->data[i]);
@@ -133,9 +121,9 @@ static void record_frame(recorder_t *r, const cs_frame_t *f, int64_t t_rx_us) {
         return;
     }
     fputs("{\"t\": ", r->cones);
-    print_us(r->cones, f->stamp_us);
+    cs_print_seconds(r->cones, f->stamp_us);
     fputs(", \"t_rx\": ", r->cones);
-    print_us(r->cones, t_rx_us);
+    cs_print_seconds(r->cones, t_rx_us);
     fputs(", \"cones\": [", r->cones);
     for (uint32_t i = 0; i < f->n_cones; i++) {
         /* %.17g: the replay's strtod gives back exactly these doubles. */

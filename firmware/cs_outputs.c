@@ -5,7 +5,7 @@
 #include <string.h>
 #include <sys/stat.h>
 
-static bool mkdir_p(const char *dir) {
+bool cs_mkdir_p(const char *dir) {
     char buf[4096];
     size_t n = strlen(dir);
     if (n == 0 || n >= sizeof buf) {
@@ -37,7 +37,7 @@ static FILE *open_in(const char *dir, const char *name, char *err, size_t err_le
 
 bool cs_outputs_open(cs_outputs_t *o, const char *out_dir, double timeline_period_s, char *err, size_t err_len) {
     memset(o, 0, sizeof *o);
-    if (!mkdir_p(out_dir)) {
+    if (!cs_mkdir_p(out_dir)) {
         snprintf(err, err_len, "%s: cannot create: %s", out_dir, strerror(errno));
         return false;
     }
@@ -58,7 +58,7 @@ bool cs_outputs_open(cs_outputs_t *o, const char *out_dir, double timeline_perio
     return true;
 }
 
-static void print_time(FILE *f, cs_time_us_t t_us) {
+void cs_print_seconds(FILE *f, cs_time_us_t t_us) {
     /* Exact decimal seconds from integer microseconds (no binary rounding of the stamp). */
     long long s = t_us / 1000000, us = t_us % 1000000;
     if (us < 0) {
@@ -71,7 +71,7 @@ static void print_time(FILE *f, cs_time_us_t t_us) {
 void cs_outputs_frame(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp_us) {
     cs_pose_estimate_t e;
     if (cs_slam_get_pose(slam, &e) == CS_OK && o->poses != NULL) {
-        print_time(o->poses, stamp_us);
+        cs_print_seconds(o->poses, stamp_us);
         fprintf(o->poses, ",%.17g,%.17g,%.17g\n", e.pose.x_m, e.pose.y_m, e.pose.yaw_rad);
     }
     if (o->timeline == NULL) {
@@ -83,7 +83,7 @@ void cs_outputs_frame(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp
         cs_map_iter_t it = {0};
         cs_landmark_t lm;
         while (cs_slam_map_next(slam, &it, &lm)) {
-            print_time(o->timeline, stamp_us);
+            cs_print_seconds(o->timeline, stamp_us);
             fprintf(o->timeline, ",%u,%s,%.6f,%.6f\n", lm.id, cs_tag_name(lm.tag), lm.x_m, lm.y_m);
         }
     }

@@ -17,6 +17,11 @@ typedef struct {
     bool have_timeline;
 } cs_outputs_t;
 
+/* mkdir -p: creates dir and its parents (0775); true when it exists afterwards. */
+bool cs_mkdir_p(const char *dir);
+/* Writes integer microseconds as exact decimal seconds ("1702570000.066667"): no binary rounding. */
+void cs_print_seconds(FILE *f, cs_time_us_t t_us);
+
 /* Opens OUT_DIR/poses.csv and OUT_DIR/map_timeline.csv (creating OUT_DIR if needed). */
 bool cs_outputs_open(cs_outputs_t *o, const char *out_dir, double timeline_period_s, char *err, size_t err_len);
 /* After each frame: one poses.csv row, and a map snapshot when the timeline period has passed. */
