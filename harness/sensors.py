@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from harness import detmath as dm
+
 from .vehicle import Trajectory, VehicleParams, yaw_rate_from
 
 RPM_RADPS = 2.0 * math.pi / 60.0
@@ -152,7 +154,7 @@ def true_wheel_speeds_mps(v_mps: np.ndarray, steer_rad: np.ndarray, params: Vehi
     v_left = v - omega * half_t
     v_right = v + omega * half_t
     lat = omega * params.wheelbase_m
-    return np.column_stack([np.hypot(v_left, lat), np.hypot(v_right, lat), np.abs(v_left), np.abs(v_right)])
+    return np.column_stack([dm.hypot(v_left, lat), dm.hypot(v_right, lat), np.abs(v_left), np.abs(v_right)])
 
 
 @dataclass
@@ -237,7 +239,7 @@ class ConeFrame:
 
 
 def world_to_vehicle(points_xy_m: np.ndarray, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    c, s = dm.cos(yaw_rad), dm.sin(yaw_rad)
     d = np.asarray(points_xy_m, dtype=float) - np.array([x_m, y_m])
     return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
 
@@ -248,8 +250,8 @@ def perceive(x_m: float, y_m: float, yaw_rad: float, cones_xy_m: np.ndarray, tag
     cones_v = world_to_vehicle(cones_xy_m, x_m, y_m, yaw_rad) if len(cones_xy_m) else np.zeros((0, 2))
     xs = cones_v[:, 0] - cfg.mount_x_m
     ys = cones_v[:, 1]
-    rng_m = np.hypot(xs, ys)
-    bearing = np.arctan2(ys, xs)
+    rng_m = dm.hypot(xs, ys)
+    bearing = dm.arctan2(ys, xs)
     half_fov = 0.5 * cfg.fov_rad
     visible = np.flatnonzero((rng_m >= cfg.range_min_m) & (rng_m <= cfg.range_max_m) & (np.abs(bearing) <= half_fov))
     detected = visible[rng.random(len(visible)) < cfg.p_detect(rng_m[visible])]
@@ -269,7 +271,7 @@ def perceive(x_m: float, y_m: float, yaw_rad: float, cones_xy_m: np.ndarray, tag
     fp_tags = [cfg.false_positive_tags[i] for i in rng.integers(0, len(cfg.false_positive_tags), n_fp)]
     r_all = np.concatenate([r_meas, r_fp])
     b_all = np.concatenate([b_meas, b_fp])
-    xy = np.column_stack([cfg.mount_x_m + r_all * np.cos(b_all), r_all * np.sin(b_all)])
+    xy = np.column_stack([cfg.mount_x_m + r_all * dm.cos(b_all), r_all * dm.sin(b_all)])
     truth = np.concatenate([detected, -np.ones(n_fp, dtype=np.int64)]).astype(np.int64)
     all_tags = out_tags + fp_tags
     order = rng.permutation(len(all_tags))  # a detector's output order says nothing about identity

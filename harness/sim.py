@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from harness import detmath as dm
+
 from .can_codec import CanCodec
 from .sensors import (ConeFrame, SensorsConfig, SteerSamples, WheelSpeedSamples, YawRateSamples, sample_times_us,
                       simulate_perception, simulate_steer, simulate_wheel_speeds, simulate_yaw_rate)
@@ -117,20 +119,20 @@ def driving_line(track: Track, path_xy_m: np.ndarray | None = None, closed: bool
         elif inferred_closed is not None:
             closed = inferred_closed
         else:
-            closed = bool(np.hypot(*(xy[-1] - xy[0])) < closed_gap_m)
+            closed = bool(dm.hypot(*(xy[-1] - xy[0])) < closed_gap_m)
     sx, sy, syaw = track.car_start
-    heading = np.array([math.cos(syaw), math.sin(syaw)])
+    heading = np.array([dm.cos(syaw), dm.sin(syaw)])
     if closed:
-        if np.hypot(*(xy[-1] - xy[0])) < 1e-6:
+        if dm.hypot(*(xy[-1] - xy[0])) < 1e-6:
             xy = xy[:-1]
-        i = int(np.argmin(np.hypot(xy[:, 0] - sx, xy[:, 1] - sy)))
+        i = int(np.argmin(dm.hypot(xy[:, 0] - sx, xy[:, 1] - sy)))
         tangent = xy[(i + 1) % len(xy)] - xy[i]
         if float(tangent @ heading) < 0.0:  # a loop listed against the start direction: drive it the right way
             xy = xy[::-1]
             i = len(xy) - 1 - i
         xy = np.roll(xy, -i, axis=0)
     else:
-        i = int(np.argmin(np.hypot(xy[:, 0] - sx, xy[:, 1] - sy)))
+        i = int(np.argmin(dm.hypot(xy[:, 0] - sx, xy[:, 1] - sy)))
         j = min(i + 1, len(xy) - 1)
         tangent = xy[j] - xy[j - 1]
         if float(tangent @ heading) < 0.0:
@@ -195,10 +197,10 @@ def simulate(track: Track, sim_config: SimConfig | None = None, rng: np.random.G
     truth = Truth(t_truth, st["x_m"], st["y_m"], wrap_angle(st["yaw_rad"]), st["v_mps"], st["steer_rad"])
 
     moving = traj.v_mps > 0.5
-    lat_accel = traj.v_mps ** 2 * np.abs(np.tan(traj.steer_rad)) / cfg.vehicle.wheelbase_m
+    lat_accel = traj.v_mps ** 2 * np.abs(dm.tan(traj.steer_rad)) / cfg.vehicle.wheelbase_m
     stats = {
         "duration_s": float((traj.t_us[-1] - traj.t_us[0]) / 1e6),
-        "distance_m": float(np.sum(np.hypot(np.diff(traj.x_m), np.diff(traj.y_m)))),
+        "distance_m": float(np.sum(dm.hypot(np.diff(traj.x_m), np.diff(traj.y_m)))),
         "path_length_m": path.stop_at_m,
         "max_speed_mps": float(np.max(traj.v_mps)),
         "max_lat_accel_mps2": float(np.max(lat_accel)),

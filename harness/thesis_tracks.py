@@ -25,6 +25,8 @@ from typing import Sequence
 
 import numpy as np
 
+from harness import detmath as dm
+
 from harness.track import Track, cone_counts, save_eufs_csv
 from harness.trackgen import Arc, ConeSpacing, CentrePath, Segment, Straight, offset_boundary, place_cones, turtle_path
 
@@ -128,9 +130,9 @@ def simple0() -> Track:
         c.add(tag, [(x, y_bottom) for x in (5.0, 10.0, 20.0, 25.0)])
         c.add(tag, [(x, y_top) for x in (25.0, 20.0, 15.0, 10.0, 5.0)])
         ang = np.linspace(-math.pi / 2, math.pi / 2, n_curve)  # right curve, bottom to top
-        c.add(tag, np.column_stack([length + r * np.cos(ang), r_c + r * np.sin(ang)]))
+        c.add(tag, np.column_stack([length + r * dm.cos(ang), r_c + r * dm.sin(ang)]))
         ang = np.linspace(math.pi / 2, 3 * math.pi / 2, n_curve)  # left curve, top to bottom
-        c.add(tag, np.column_stack([r * np.cos(ang), r_c + r * np.sin(ang)]))
+        c.add(tag, np.column_stack([r * dm.cos(ang), r_c + r * dm.sin(ang)]))
     for tag_y in (r_c - r_in, r_c - r_out):
         c.add("big_orange", [(start_x - 1.0, tag_y), (start_x + 1.0, tag_y)])
     return c.track("simple0", (start_x - CAR_BEHIND_START_LINE_M, 0.0, 0.0), closed=True,
@@ -174,7 +176,7 @@ def skidpad() -> Track:
     left_c = np.array([0.0, half])
 
     def ring(centre: np.ndarray, r: float, angles: np.ndarray) -> np.ndarray:
-        return np.column_stack([centre[0] + r * np.cos(angles), centre[1] + r * np.sin(angles)])
+        return np.column_stack([centre[0] + r * dm.cos(angles), centre[1] + r * dm.sin(angles)])
 
     inner = np.arange(16) * step
     outer = np.arange(13) * step
@@ -232,7 +234,7 @@ def _width_along(s_m: np.ndarray, keys: Sequence[_WidthKey]) -> np.ndarray:
             out[i] = ws[-1]
         else:
             t = (s - ks[j]) / (ks[j + 1] - ks[j])
-            out[i] = ws[j] + (ws[j + 1] - ws[j]) * (1 - math.cos(math.pi * t)) / 2.0
+            out[i] = ws[j] + (ws[j + 1] - ws[j]) * (1 - dm.cos(math.pi * t)) / 2.0
     return out
 
 
@@ -264,14 +266,14 @@ def _autocross_segments() -> tuple[list[Segment], list[_WidthKey]]:
     free_dirs = []
     for _, seg in named:
         if seg is None:
-            free_dirs.append(np.array([math.cos(h), math.sin(h)]))
+            free_dirs.append(np.array([dm.cos(h), dm.sin(h)]))
         elif isinstance(seg, Straight):
-            x, y = x + seg.length_m * math.cos(h), y + seg.length_m * math.sin(h)
+            x, y = x + seg.length_m * dm.cos(h), y + seg.length_m * dm.sin(h)
         else:
             sign = 1.0 if seg.angle_rad >= 0 else -1.0
-            cx, cy = x - sign * seg.radius_m * math.sin(h), y + sign * seg.radius_m * math.cos(h)
+            cx, cy = x - sign * seg.radius_m * dm.sin(h), y + sign * seg.radius_m * dm.cos(h)
             h += seg.angle_rad
-            x, y = cx + sign * seg.radius_m * math.sin(h), cy - sign * seg.radius_m * math.cos(h)
+            x, y = cx + sign * seg.radius_m * dm.sin(h), cy - sign * seg.radius_m * dm.cos(h)
     lengths = np.linalg.solve(np.column_stack(free_dirs), -np.array([x, y]))
     if (lengths <= 0).any():
         raise AssertionError(f"autocross layout does not close with positive straights: {lengths}")

@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from harness import detmath as dm
+
 CONE_TAGS = ("blue", "yellow", "orange", "big_orange")
 EUFS_HEADER = ("tag", "x", "y", "direction", "x_variance", "y_variance", "xy_covariance")
 EUFS_MIDPOINT_TAG = "midpoint"
@@ -149,17 +151,17 @@ def _infer_car_start(cones_xy: np.ndarray, tags: list[str], path: Path) -> tuple
     if len(blue) == 0 or len(yellow) == 0:
         raise TrackError(f"{path}: no car_start row, and no blue and yellow cones to infer one from")
     b = blue[0]
-    y = yellow[int(np.argmin(np.hypot(*(yellow - b).T)))]
+    y = yellow[int(np.argmin(dm.hypot(*(yellow - b).T)))]
     if len(blue) >= 2:  # along the blue boundary, towards the side that keeps yellow on the right
         others = blue[1:]
-        along = others[int(np.argmin(np.hypot(*(others - b).T)))] - b
+        along = others[int(np.argmin(dm.hypot(*(others - b).T)))] - b
         to_yellow = y - b
         if along[0] * to_yellow[1] - along[1] * to_yellow[0] > 0:
             along = -along
-        yaw = math.atan2(along[1], along[0])
+        yaw = dm.arctan2(along[1], along[0])
     else:
         across = b - y  # points to the car's left
-        yaw = math.atan2(-across[0], across[1])  # the left vector rotated by -90 deg
+        yaw = dm.arctan2(-across[0], across[1])  # the left vector rotated by -90 deg
     mid = (b + y) / 2.0
     return (float(mid[0]), float(mid[1]), yaw)
 
@@ -244,7 +246,7 @@ def load_fssim_yaml(path: str | Path, *, front_wing_to_rear_axle_m: float = FSSI
     if front_wing is None:
         raise TrackError(f"{path}: no starting_pose_front_wing")
     x, y, yaw = front_wing
-    start = (x - front_wing_to_rear_axle_m * math.cos(yaw), y - front_wing_to_rear_axle_m * math.sin(yaw), yaw)
+    start = (x - front_wing_to_rear_axle_m * dm.cos(yaw), y - front_wing_to_rear_axle_m * dm.sin(yaw), yaw)
     meta["fssim_start_front_wing"] = front_wing
     meta["fssim_front_wing_to_rear_axle_m"] = front_wing_to_rear_axle_m
     return Track(name=path.stem, cones_xy_m=np.asarray(cones, dtype=float).reshape(-1, 2), tags=tags,
@@ -295,9 +297,9 @@ def _closed_ext(xy: np.ndarray, closed: bool) -> np.ndarray:
 def _drop_repeats(xy: np.ndarray, closed: bool, tol_m: float = 1e-9) -> np.ndarray:
     keep = np.ones(len(xy), dtype=bool)
     if len(xy) > 1:
-        keep[1:] = np.hypot(*np.diff(xy, axis=0).T) > tol_m
+        keep[1:] = dm.hypot(*np.diff(xy, axis=0).T) > tol_m
     out = xy[keep]
-    if closed and len(out) > 1 and math.hypot(*(out[-1] - out[0])) <= tol_m:
+    if closed and len(out) > 1 and dm.hypot(*(out[-1] - out[0])) <= tol_m:
         out = out[:-1]
     return out
 
@@ -306,7 +308,7 @@ def polyline_length_m(xy: np.ndarray, closed: bool = False) -> float:
     xy = np.asarray(xy, dtype=float)
     if len(xy) < 2:
         return 0.0
-    return float(np.hypot(*np.diff(_closed_ext(xy, closed), axis=0).T).sum())
+    return float(dm.hypot(*np.diff(_closed_ext(xy, closed), axis=0).T).sum())
 
 
 def resample_polyline(xy: np.ndarray, spacing_m: float, closed: bool = False) -> np.ndarray:
@@ -318,7 +320,7 @@ def resample_polyline(xy: np.ndarray, spacing_m: float, closed: bool = False) ->
     if len(xy) < 2:
         return xy.copy()
     ext = _closed_ext(xy, closed)
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(ext, axis=0).T))])
+    s = np.concatenate([[0.0], np.cumsum(dm.hypot(*np.diff(ext, axis=0).T))])
     total = s[-1]
     if closed:
         n = max(3, int(round(total / spacing_m)))
@@ -358,11 +360,11 @@ def closest_points_on_polyline(query_xy: np.ndarray, poly_xy: np.ndarray, closed
     q = np.asarray(query_xy, dtype=float).reshape(-1, 2)
     ext = _closed_ext(np.asarray(poly_xy, dtype=float), closed)
     if len(ext) == 1:
-        d = np.hypot(*(q - ext[0]).T)
+        d = dm.hypot(*(q - ext[0]).T)
         return np.repeat(ext[:1], len(q), axis=0), np.zeros(len(q)), d
     a = ext[:-1]
     ab = ext[1:] - a
-    seg_len = np.hypot(*ab.T)
+    seg_len = dm.hypot(*ab.T)
     s0 = np.concatenate([[0.0], np.cumsum(seg_len)[:-1]])
     if len(q) * len(a) <= 200_000:
         return _closest_on_segments(q, a, ab, seg_len, s0)
@@ -379,7 +381,7 @@ def closest_points_on_polyline(query_xy: np.ndarray, poly_xy: np.ndarray, closed
     for idx in np.split(order, breaks):
         centre = (keys[idx[0]] + 0.5) * tile_m
         t = np.clip(((centre - a) * ab).sum(-1) / seg_len2, 0.0, 1.0)
-        dc = np.hypot(*(centre - (a + t[:, None] * ab)).T)
+        dc = dm.hypot(*(centre - (a + t[:, None] * ab)).T)
         cand = np.flatnonzero(dc <= dc.min() + 2.0 * half_diag + 1e-9)
         p, s, d = _closest_on_segments(q[idx], a[cand], ab[cand], seg_len[cand], s0[cand])
         out_p[idx], out_s[idx], out_d[idx] = p, s, d
@@ -446,7 +448,7 @@ def polyline_heading_rad(xy: np.ndarray, closed: bool = False) -> np.ndarray:
         d = np.roll(xy, -1, axis=0) - np.roll(xy, 1, axis=0)
     else:
         d = np.gradient(xy, axis=0)
-    return np.arctan2(d[:, 1], d[:, 0])
+    return dm.arctan2(d[:, 1], d[:, 0])
 
 
 def _moving_average(xy: np.ndarray, window_pts: int, closed: bool) -> np.ndarray:
@@ -488,7 +490,7 @@ def _dedupe(xy: np.ndarray) -> np.ndarray:
 def _max_step_m(xy: np.ndarray) -> float:
     if len(xy) < 2:
         return _MIN_MAX_STEP_M
-    d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    d = dm.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
     np.fill_diagonal(d, np.inf)
     return max(_MIN_MAX_STEP_M, _MAX_STEP_FACTOR * float(np.median(d.min(axis=1))))
 
@@ -502,9 +504,9 @@ def _order_cones(xy: np.ndarray, start: tuple[float, float, float]) -> _Boundary
     if n == 0:
         return _Boundary(xy, False, 0)
     sx, sy, syaw = start
-    heading = np.array([math.cos(syaw), math.sin(syaw)])
+    heading = np.array([dm.cos(syaw), dm.sin(syaw)])
     rel = xy - np.array([sx, sy])
-    dist = np.hypot(*rel.T)
+    dist = dm.hypot(*rel.T)
     ahead = rel @ heading >= -0.5  # 0.5 m slack: a cone abeam of the car is "ahead"
     first = int(np.flatnonzero(ahead)[np.argmin(dist[ahead])]) if ahead.any() else int(np.argmin(dist))
     max_step = _max_step_m(xy)
@@ -514,7 +516,7 @@ def _order_cones(xy: np.ndarray, start: tuple[float, float, float]) -> _Boundary
     prev_dir = heading
     while not used.all():
         d = xy - xy[chain[-1]]
-        dn = np.hypot(*d.T)
+        dn = dm.hypot(*d.T)
         cos_turn = (d @ prev_dir) / np.maximum(dn, 1e-12)
         cost = np.where(used, np.inf, dn * (1.0 + _TURN_PENALTY * (1.0 - cos_turn)))
         j = int(np.argmin(cost))
@@ -523,7 +525,7 @@ def _order_cones(xy: np.ndarray, start: tuple[float, float, float]) -> _Boundary
         used[j] = True
         chain.append(j)
         prev_dir = d[j] / dn[j]
-    gap_m = math.hypot(*(xy[chain[-1]] - xy[chain[0]]))
+    gap_m = dm.hypot(*(xy[chain[-1]] - xy[chain[0]]))
     closed = len(chain) >= 4 and gap_m <= max_step and gap_m < 0.3 * polyline_length_m(xy[chain])
     # cheapest insertion of the cones the walk skipped
     changed = True
@@ -531,17 +533,17 @@ def _order_cones(xy: np.ndarray, start: tuple[float, float, float]) -> _Boundary
         changed = False
         pts = xy[chain]
         ext = _closed_ext(pts, closed)
-        seg = np.hypot(*np.diff(ext, axis=0).T)
+        seg = dm.hypot(*np.diff(ext, axis=0).T)
         for c in np.flatnonzero(~used):
-            da = np.hypot(*(ext[:-1] - xy[c]).T)
-            db = np.hypot(*(ext[1:] - xy[c]).T)
+            da = dm.hypot(*(ext[:-1] - xy[c]).T)
+            db = dm.hypot(*(ext[1:] - xy[c]).T)
             extra = da + db - seg
             options: list[tuple[float, str, int]] = []
             if len(extra):
                 options.append((float(np.min(extra)), "mid", int(np.argmin(extra))))
             if not closed:
-                options.append((float(np.hypot(*(pts[0] - xy[c]))), "head", 0))
-                options.append((float(np.hypot(*(pts[-1] - xy[c]))), "tail", 0))
+                options.append((float(dm.hypot(*(pts[0] - xy[c]))), "head", 0))
+                options.append((float(dm.hypot(*(pts[-1] - xy[c]))), "tail", 0))
             extra_m, where, k = min(options)
             if extra_m > max_step:
                 continue
@@ -573,7 +575,7 @@ def _equidistant_along_normals(side: np.ndarray, other: np.ndarray, closed: bool
     else:
         idx = np.arange(len(d))
         fwd = d[np.minimum(idx + k, len(d) - 1)] - d[np.maximum(idx - k, 0)]
-    fwd = fwd / np.maximum(np.hypot(*fwd.T), 1e-12)[:, None]
+    fwd = fwd / np.maximum(dm.hypot(*fwd.T), 1e-12)[:, None]
     normal = np.column_stack([fwd[:, 1], -fwd[:, 0]]) if toward_right else np.column_stack([-fwd[:, 1], fwd[:, 0]])
 
     def gap(t: np.ndarray) -> np.ndarray:  # distance to own side minus distance to the other side
@@ -616,14 +618,14 @@ def _orient(line: np.ndarray, closed: bool, start: tuple[float, float, float]) -
     """Roll (closed) or flip (open) so the line starts at the point nearest car_start and heads along its yaw."""
     sx, sy, syaw = start
     car = np.array([sx, sy])
-    heading = np.array([math.cos(syaw), math.sin(syaw)])
+    heading = np.array([dm.cos(syaw), dm.sin(syaw)])
     if closed:
-        i = int(np.argmin(np.hypot(*(line - car).T)))
+        i = int(np.argmin(dm.hypot(*(line - car).T)))
         line = np.roll(line, -i, axis=0)
         if (line[1] - line[-1]) @ heading < 0:
             line = np.roll(line[::-1], 1, axis=0)
         return line
-    if math.hypot(*(line[-1] - car)) < math.hypot(*(line[0] - car)):
+    if dm.hypot(*(line[-1] - car)) < dm.hypot(*(line[0] - car)):
         line = line[::-1]
     return line
 
@@ -640,8 +642,8 @@ class CentreLine:
 
 
 def _line_is_closed(line: np.ndarray) -> bool:
-    steps = np.hypot(*np.diff(line, axis=0).T)
-    gap = math.hypot(*(line[-1] - line[0]))
+    steps = dm.hypot(*np.diff(line, axis=0).T)
+    gap = dm.hypot(*(line[-1] - line[0]))
     return len(line) >= 4 and gap <= max(1.0, 1.5 * float(np.median(steps)))
 
 
@@ -672,10 +674,10 @@ def _infer_centre_line(track: Track, spacing_m: float) -> CentreLine:
             closest_points_on_polyline(left.xy_m, prelim, closed)[2],
             closest_points_on_polyline(right.xy_m, prelim, closed)[2]])))
         p, s, d = closest_points_on_polyline(big, prelim, closed)
-        vertex = np.argmin(np.hypot(*(p[:, None, :] - prelim[None]).transpose(2, 0, 1)), axis=1)
+        vertex = np.argmin(dm.hypot(*(p[:, None, :] - prelim[None]).transpose(2, 0, 1)), axis=1)
         h = polyline_heading_rad(prelim, closed)[vertex]
         rel = big - p
-        side = np.cos(h) * rel[:, 1] - np.sin(h) * rel[:, 0]
+        side = dm.cos(h) * rel[:, 1] - dm.sin(h) * rel[:, 0]
         length_m = polyline_length_m(prelim, closed)
         at_end = (not closed) & ((s <= 1e-6) | (s >= length_m - 1e-6))
         near = d <= 2.0 * half_width_m + 0.5
@@ -704,9 +706,9 @@ def _infer_centre_line(track: Track, spacing_m: float) -> CentreLine:
     if not closed:
         sx, sy, syaw = track.car_start
         car = np.array([sx, sy])
-        heading = np.array([math.cos(syaw), math.sin(syaw)])
+        heading = np.array([dm.cos(syaw), dm.sin(syaw)])
         gap = line[0] - car
-        if gap @ heading > spacing_m and math.hypot(*gap) <= _PREPEND_START_MAX_M:
+        if gap @ heading > spacing_m and dm.hypot(*gap) <= _PREPEND_START_MAX_M:
             line = np.vstack([resample_polyline(np.vstack([car, line[0]]), spacing_m)[:-1], line])
     return CentreLine(line, closed, "cones", left.xy_m, right.xy_m)
 

@@ -28,6 +28,8 @@ from typing import Sequence
 
 import numpy as np
 
+from harness import detmath as dm
+
 from harness.track import (
     Track,
     cone_counts,
@@ -83,36 +85,36 @@ def turtle_path(start_xy_m: tuple[float, float], start_yaw_rad: float, segments:
                 raise ValueError(f"negative straight {seg.length_m} m")
             n = max(1, int(math.ceil(seg.length_m / step_m)))
             t = np.arange(1, n + 1) * (seg.length_m / n)
-            xs.extend(x + t * math.cos(h))
-            ys.extend(y + t * math.sin(h))
+            xs.extend(x + t * dm.cos(h))
+            ys.extend(y + t * dm.sin(h))
             hs.extend([h] * n)
             ks.extend([0.0] * n)
-            x, y = x + seg.length_m * math.cos(h), y + seg.length_m * math.sin(h)
+            x, y = x + seg.length_m * dm.cos(h), y + seg.length_m * dm.sin(h)
         else:
             r, a = seg.radius_m, seg.angle_rad
             if r <= 0:
                 raise ValueError(f"arc radius {r} m must be > 0")
             sign = 1.0 if a >= 0 else -1.0
-            cx, cy = x - sign * r * math.sin(h), y + sign * r * math.cos(h)
+            cx, cy = x - sign * r * dm.sin(h), y + sign * r * dm.cos(h)
             n = max(1, int(math.ceil(abs(a) * r / step_m)))
             hh = h + np.arange(1, n + 1) * (a / n)
-            xs.extend(cx + sign * r * np.sin(hh))
-            ys.extend(cy - sign * r * np.cos(hh))
+            xs.extend(cx + sign * r * dm.sin(hh))
+            ys.extend(cy - sign * r * dm.cos(hh))
             hs.extend(hh)
             ks.extend([sign / r] * n)
             h = h + a
-            x, y = cx + sign * r * math.sin(h), cy - sign * r * math.cos(h)
+            x, y = cx + sign * r * dm.sin(h), cy - sign * r * dm.cos(h)
     xy = np.column_stack([xs, ys])
     heading = np.asarray(hs)
     kappa = np.asarray(ks)
     if closed:
-        if math.hypot(*(xy[-1] - xy[0])) > 1e-3:
-            raise ValueError(f"closed path does not close: ends {math.hypot(*(xy[-1] - xy[0])):.3f} m from its start")
+        if dm.hypot(*(xy[-1] - xy[0])) > 1e-3:
+            raise ValueError(f"closed path does not close: ends {dm.hypot(*(xy[-1] - xy[0])):.3f} m from its start")
         xy, heading, kappa = xy[:-1], heading[:-1], kappa[:-1]
         kappa[0] = ks[-1] if len(ks) > 1 else 0.0
-    seg_len = np.hypot(*np.diff(xy, axis=0).T)
+    seg_len = dm.hypot(*np.diff(xy, axis=0).T)
     s = np.concatenate([[0.0], np.cumsum(seg_len)])
-    length = float(s[-1] + (math.hypot(*(xy[0] - xy[-1])) if closed else 0.0))
+    length = float(s[-1] + (dm.hypot(*(xy[0] - xy[-1])) if closed else 0.0))
     return CentrePath(xy, heading, kappa, s, length, closed)
 
 
@@ -123,11 +125,11 @@ def fillet_polygon(vertices_xy_m: np.ndarray, radii_m: np.ndarray, step_m: float
     v = np.asarray(vertices_xy_m, dtype=float)
     n = len(v)
     d_out = np.roll(v, -1, axis=0) - v
-    edge_len = np.hypot(*d_out.T)
+    edge_len = dm.hypot(*d_out.T)
     d_out = d_out / edge_len[:, None]
     d_in = np.roll(d_out, 1, axis=0)
-    turn = np.arctan2(d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0], (d_in * d_out).sum(1))
-    tangent = np.asarray(radii_m, dtype=float) * np.tan(np.abs(turn) / 2.0)
+    turn = dm.arctan2(d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0], (d_in * d_out).sum(1))
+    tangent = np.asarray(radii_m, dtype=float) * dm.tan(np.abs(turn) / 2.0)
     spare = edge_len - tangent - np.roll(tangent, -1)
     if (spare < -1e-9).any():
         raise ValueError("corner arcs overlap on an edge")
@@ -137,7 +139,7 @@ def fillet_polygon(vertices_xy_m: np.ndarray, radii_m: np.ndarray, step_m: float
         segments.append(Straight(max(0.0, float(spare[i]))))
         segments.append(Arc(float(radii_m[nxt]), float(turn[nxt])))
     start = v[0] + d_out[0] * tangent[0]
-    yaw = math.atan2(d_out[0, 1], d_out[0, 0])
+    yaw = dm.arctan2(d_out[0, 1], d_out[0, 0])
     return turtle_path((float(start[0]), float(start[1])), yaw, segments, step_m=step_m, closed=True)
 
 
@@ -185,16 +187,16 @@ def offset_boundary(path: CentrePath, offset_m: np.ndarray | float) -> Boundary:
     """The curve ``offset_m`` to the left of the path (negative: to the right). Its curvature is the
     path's, corrected for the offset: k / (1 - k d)."""
     d = np.broadcast_to(np.asarray(offset_m, dtype=float), path.s_m.shape)
-    normal = np.column_stack([-np.sin(path.heading_rad), np.cos(path.heading_rad)])
+    normal = np.column_stack([-dm.sin(path.heading_rad), dm.cos(path.heading_rad)])
     xy = path.xy_m + normal * d[:, None]
     k = path.curvature_per_m
     denom = 1.0 - k * d
     if (denom <= 0.05).any():
         raise ValueError("offset larger than the turn radius: the boundary folds over itself")
     kb = k / denom
-    seg = np.hypot(*np.diff(xy, axis=0).T)
+    seg = dm.hypot(*np.diff(xy, axis=0).T)
     s = np.concatenate([[0.0], np.cumsum(seg)])
-    length = float(s[-1] + (math.hypot(*(xy[0] - xy[-1])) if path.closed else 0.0))
+    length = float(s[-1] + (dm.hypot(*(xy[0] - xy[-1])) if path.closed else 0.0))
     return Boundary(xy, s, kb, length, path.closed)
 
 
@@ -231,7 +233,7 @@ def place_cones(boundary: Boundary, s_from_m: float, s_to_m: float, n_cones: int
     pts = boundary.point_at(s_cones)
     ends = boundary.point_at(np.array([s_from, s_to]))
     chain = np.vstack([ends[:1], pts, ends[1:]])
-    gaps = np.hypot(*np.diff(chain, axis=0).T)
+    gaps = dm.hypot(*np.diff(chain, axis=0).T)
     if len(gaps) and gaps.max() > spacing.max_m + 1e-6:
         raise ValueError(f"{n_cones} cones leave a gap of {gaps.max():.2f} m (> {spacing.max_m} m)")
     return pts
@@ -250,7 +252,7 @@ def min_clearance_m(xy_m: np.ndarray, closed: bool, min_separation_m: float, ste
     along it (the distance between parts of the track that are not neighbours)."""
     pts = resample_polyline(xy_m, step_m, closed)
     n = len(pts)
-    seg = np.hypot(*np.diff(np.vstack([pts, pts[:1]]) if closed else pts, axis=0).T)
+    seg = dm.hypot(*np.diff(np.vstack([pts, pts[:1]]) if closed else pts, axis=0).T)
     s = np.concatenate([[0.0], np.cumsum(seg)])[:n]
     total = float(seg.sum())
     best = math.inf
@@ -260,7 +262,7 @@ def min_clearance_m(xy_m: np.ndarray, closed: bool, min_separation_m: float, ste
         sep = np.abs(si - s[None, :])
         if closed:
             sep = np.minimum(sep, total - sep)
-        d = np.hypot(*(pts[i0:i0 + chunk, None, :] - pts[None, :, :]).transpose(2, 0, 1))
+        d = dm.hypot(*(pts[i0:i0 + chunk, None, :] - pts[None, :, :]).transpose(2, 0, 1))
         d = np.where(sep > min_separation_m, d, np.inf)
         best = min(best, float(d.min()))
     return best
@@ -289,7 +291,7 @@ def _width_profile(rng: np.random.Generator, s_m: np.ndarray, length_m: float, p
     a = rng.normal(size=n_harm) / np.arange(1, n_harm + 1)
     phase = rng.uniform(0, 2 * math.pi, size=n_harm)
     theta = 2 * math.pi * s_m / length_m
-    f = sum(a[i] * np.cos((i + 1) * theta + phase[i]) for i in range(n_harm))
+    f = sum(a[i] * dm.cos((i + 1) * theta + phase[i]) for i in range(n_harm))
     span = float(f.max() - f.min())
     f = (f - f.min()) / span if span > 1e-9 else np.full_like(f, 0.5)
     return p.width_min_m + (p.width_max_m - p.width_min_m) * f
@@ -301,16 +303,16 @@ def _candidate_path(rng: np.random.Generator, length_m: float, p: GenParams) -> 
     step = 2 * math.pi / n_vert
     theta = np.arange(n_vert) * step + rng.uniform(-0.4, 0.4, size=n_vert) * step
     radius = 1.0 + rng.uniform(-p.radius_jitter, p.radius_jitter, size=n_vert)
-    unit = np.column_stack([radius * np.cos(theta), radius * np.sin(theta)])
+    unit = np.column_stack([radius * dm.cos(theta), radius * dm.sin(theta)])
     aspect = rng.uniform(1.0, p.aspect_max)
     axis = rng.uniform(0, math.pi)
-    rot = np.array([[math.cos(axis), -math.sin(axis)], [math.sin(axis), math.cos(axis)]])
+    rot = np.array([[dm.cos(axis), -dm.sin(axis)], [dm.sin(axis), dm.cos(axis)]])
     unit = unit @ rot.T
     unit = unit @ np.diag([aspect, 1.0])
     unit = unit @ rot
     radii_frac = rng.uniform(0.0, 1.0, size=n_vert)
     radii = p.min_radius_m * (p.max_radius_m / p.min_radius_m) ** radii_frac
-    perim = float(np.hypot(*np.diff(np.vstack([unit, unit[:1]]), axis=0).T).sum())
+    perim = float(dm.hypot(*np.diff(np.vstack([unit, unit[:1]]), axis=0).T).sum())
     scale = length_m / perim
     for _ in range(6):  # the arcs cut corners: grow the polygon until the path has the length asked
         unit, radii, r = _fit_radii(unit, radii, scale, p.min_radius_m)
@@ -329,11 +331,11 @@ def _fit_radii(unit: np.ndarray, radii_m: np.ndarray, scale: float, min_radius_m
     while len(unit) >= 5:
         v = unit * scale
         d_out = np.roll(v, -1, axis=0) - v
-        edge_len = np.hypot(*d_out.T)
+        edge_len = dm.hypot(*d_out.T)
         d_out = d_out / edge_len[:, None]
         d_in = np.roll(d_out, 1, axis=0)
-        turn = np.arctan2(d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0], (d_in * d_out).sum(1))
-        tan_half = np.tan(np.minimum(np.abs(turn), math.radians(179)) / 2.0)
+        turn = dm.arctan2(d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0], (d_in * d_out).sum(1))
+        tan_half = dm.tan(np.minimum(np.abs(turn), math.radians(179)) / 2.0)
         r = radii_m.copy()
         for _ in range(60):
             t = r * tan_half
@@ -346,7 +348,11 @@ def _fit_radii(unit: np.ndarray, radii_m: np.ndarray, scale: float, min_radius_m
         bad = (r < min_radius_m - 1e-9) | (np.abs(turn) > math.radians(170))
         if not bad.any():
             return unit, radii_m, r
-        worst = int(np.argmin(np.where(bad, r / np.maximum(radii_m, 1e-9), np.inf)))
+        # Neighbouring corners share an edge and so are often shrunk by the same factor: a tie that the
+        # last bits would break. The ratio is in (0, 1]: compare it on a 1e-9 grid, so a tie is a tie
+        # (the lowest index wins) on every machine.
+        ratio = np.rint(r / np.maximum(radii_m, 1e-9) * 1e9)
+        worst = int(np.argmin(np.where(bad, ratio, np.inf)))
         unit = np.delete(unit, worst, axis=0)
         radii_m = np.delete(radii_m, worst)
     raise ValueError("too few corners left after dropping the ones too sharp to round")
@@ -416,7 +422,7 @@ def _start_on_straight(path: CentrePath, width_m: np.ndarray) -> tuple[CentrePat
     xy = np.roll(path.xy_m, -best_mid, axis=0)
     h = np.roll(path.heading_rad, -best_mid)
     k = np.roll(path.curvature_per_m, -best_mid)
-    seg = np.hypot(*np.diff(xy, axis=0).T)
+    seg = dm.hypot(*np.diff(xy, axis=0).T)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     return CentrePath(xy, h, k, s, path.length_m, True), np.roll(width_m, -best_mid)
 
@@ -489,7 +495,7 @@ def _reverse(track: Track, path: CentrePath, width_m: np.ndarray) -> Track:
     meta["centre_xy_m"] = centre
     meta["width_m"] = np.concatenate([width_m[:1], width_m[:0:-1]])
     return Track(name=track.name, cones_xy_m=track.cones_xy_m, tags=tags,
-                 car_start=(x, y, math.atan2(-math.sin(yaw), -math.cos(yaw))), closed=True, meta=meta)
+                 car_start=(x, y, dm.arctan2(-dm.sin(yaw), -dm.cos(yaw))), closed=True, meta=meta)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -533,7 +539,7 @@ def plot_track(track: Track, out_png: Path, centre_xy_m: np.ndarray | None = Non
     if line is not None:
         ax.plot(*np.asarray(line).T, "k-", lw=0.6, label="centre line")
     x, y, yaw = track.car_start
-    ax.arrow(x, y, 3 * math.cos(yaw), 3 * math.sin(yaw), width=0.4, color="green", label="car_start")
+    ax.arrow(x, y, 3 * dm.cos(yaw), 3 * dm.sin(yaw), width=0.4, color="green", label="car_start")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

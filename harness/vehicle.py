@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from harness import detmath as dm
+
 
 @dataclass
 class VehicleParams:
@@ -78,10 +80,10 @@ def bicycle_step(state: BicycleState, params: VehicleParams, steer_cmd_rad: floa
     v_new = min(max(state.v_mps + accel * dt_s, 0.0), params.max_speed_mps)
     applied_accel = (v_new - state.v_mps) / dt_s
     v_mid = 0.5 * (state.v_mps + v_new)
-    yaw_rate = v_mid * math.tan(state.steer_rad) / params.wheelbase_m
+    yaw_rate = v_mid * dm.tan(state.steer_rad) / params.wheelbase_m
     yaw_mid = state.yaw_rad + 0.5 * yaw_rate * dt_s
-    state.x_m += v_mid * math.cos(yaw_mid) * dt_s
-    state.y_m += v_mid * math.sin(yaw_mid) * dt_s
+    state.x_m += v_mid * dm.cos(yaw_mid) * dt_s
+    state.y_m += v_mid * dm.sin(yaw_mid) * dt_s
     state.yaw_rad += yaw_rate * dt_s
     state.v_mps = v_new
     return applied_accel
@@ -126,7 +128,7 @@ class DrivePath:
 
 def _dedupe(xy: np.ndarray) -> np.ndarray:
     keep = np.ones(len(xy), dtype=bool)
-    keep[1:] = np.hypot(*(np.diff(xy, axis=0).T)) > 1e-9
+    keep[1:] = dm.hypot(*(np.diff(xy, axis=0).T)) > 1e-9
     return xy[keep]
 
 
@@ -135,12 +137,12 @@ def resample_polyline(xy_m: np.ndarray, spacing_m: float, closed: bool) -> np.nd
     returned without the duplicate end point)."""
     xy = _dedupe(np.asarray(xy_m, dtype=float).reshape(-1, 2))
     if closed:
-        if np.hypot(*(xy[-1] - xy[0])) < 1e-9:
+        if dm.hypot(*(xy[-1] - xy[0])) < 1e-9:
             xy = xy[:-1]
         xy = np.vstack([xy, xy[:1]])
     if len(xy) < 2:
         raise ValueError("a path needs at least 2 distinct points")
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*(np.diff(xy, axis=0).T)))])
+    s = np.concatenate([[0.0], np.cumsum(dm.hypot(*(np.diff(xy, axis=0).T)))])
     n = max(int(round(s[-1] / spacing_m)), 1)
     s_new = np.linspace(0.0, s[-1], n + 1)
     out = np.column_stack([np.interp(s_new, s, xy[:, 0]), np.interp(s_new, s, xy[:, 1])])
@@ -160,8 +162,8 @@ def path_curvature(xy_m: np.ndarray, closed: bool, window_m: float = 2.0) -> np.
         return np.zeros(n)
     ext = np.vstack([xy, xy[:1]]) if closed else xy
     seg = np.diff(ext, axis=0)
-    seg_len = np.hypot(seg[:, 0], seg[:, 1])
-    heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+    seg_len = dm.hypot(seg[:, 0], seg[:, 1])
+    heading = np.unwrap(dm.arctan2(seg[:, 1], seg[:, 0]))
     s_mid = np.concatenate([[0.0], np.cumsum(seg_len)])[:-1] + 0.5 * seg_len
     m = len(heading)  # segment j runs from point j to point j+1
     w = max(int(round(0.5 * window_m / float(np.mean(seg_len)))), 1)
@@ -200,10 +202,10 @@ def make_drive_path(xy_m: np.ndarray, closed: bool, laps: int = 1, run_out_m: fl
         total = stop_idx + int(math.ceil(max(overrun_m, 0.0) / spacing_m)) + 1
         reps = total // n + 2
         pts, kappa = np.tile(pts, (reps, 1))[:total], np.tile(kappa, reps)[:total]
-        seg = np.hypot(*(np.diff(pts, axis=0).T))
+        seg = dm.hypot(*(np.diff(pts, axis=0).T))
         s = np.concatenate([[0.0], np.cumsum(seg)])
         return DrivePath(xy_m=pts, s_m=s, curvature_1pm=kappa, stop_s_m=float(s[stop_idx]))
-    seg = np.hypot(*(np.diff(pts, axis=0).T))
+    seg = dm.hypot(*(np.diff(pts, axis=0).T))
     s = np.concatenate([[0.0], np.cumsum(seg)])
     return DrivePath(xy_m=pts, s_m=s, curvature_1pm=kappa)
 
@@ -305,7 +307,7 @@ class PathFollower:
             u = ((x_m - p0[0]) * dx + (y_m - p0[1]) * dy) / seg2 if seg2 > 0 else 0.0
             u = min(max(u, 0.0), 1.0)
             px, py = p0[0] + u * dx, p0[1] + u * dy
-            d = math.hypot(x_m - px, y_m - py)
+            d = dm.hypot(x_m - px, y_m - py)
             cross = dx * (y_m - p0[1]) - dy * (x_m - p0[0])
             signed = math.copysign(d, cross) if d > 0 else 0.0
             cand = (d, s[j] + u * (s[j + 1] - s[j]), signed)
@@ -322,17 +324,17 @@ class PathFollower:
         lookahead = min(cfg.lookahead_min_m + cfg.lookahead_gain_s * state.v_mps, cfg.lookahead_max_m)
         tx, ty = self.path.point_at(s_now + lookahead)
         dx, dy = tx - state.x_m, ty - state.y_m
-        c, sn = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
+        c, sn = dm.cos(state.yaw_rad), dm.sin(state.yaw_rad)
         fwd, left = c * dx + sn * dy, -sn * dx + c * dy
         dist2 = fwd * fwd + left * left
         curvature = 2.0 * left / dist2 if dist2 > 1e-9 else 0.0
-        steer = math.atan(curvature * self.params.wheelbase_m)
+        steer = dm.arctan(curvature * self.params.wheelbase_m)
         steer = min(max(steer, -self.params.max_steer_rad), self.params.max_steer_rad)
         v_ref = float(np.interp(s_now, self.path.s_m, self.speed_mps))
         a_ff = float(self._accel_ff[min(self.index, len(self._accel_ff) - 1)])
         # the profile plans on the path's curvature; where the car must turn tighter than that (a corner
         # entered a little wide), also respect the lateral limit on the curvature actually commanded
-        kappa_cmd = abs(math.tan(steer)) / self.params.wheelbase_m
+        kappa_cmd = abs(dm.tan(steer)) / self.params.wheelbase_m
         v_lat = math.sqrt(self.params.max_lat_accel_mps2 / kappa_cmd) if kappa_cmd > 1e-9 else math.inf
         if v_lat < v_ref:
             v_ref, a_ff = v_lat, min(a_ff, 0.0)
@@ -376,7 +378,7 @@ class Trajectory:
 
 
 def yaw_rate_from(v_mps: np.ndarray, steer_rad: np.ndarray, wheelbase_m: float) -> np.ndarray:
-    return np.asarray(v_mps) * np.tan(np.asarray(steer_rad)) / wheelbase_m
+    return np.asarray(v_mps) * dm.tan(np.asarray(steer_rad)) / wheelbase_m
 
 
 @dataclass

@@ -28,3 +28,13 @@ fi
 
 echo "== pytest (harness/tests) =="
 CS_BUILD_DIR="$root/build" "$root/.venv/bin/python" -m pytest "$root/harness/tests" -q -p no:cacheprovider
+
+# Cross-CPU guard: numpy picks SIMD kernels by CPU, so floats in the last bits differ between machines.
+# Rerun the float-sensitive tests with numpy's dispatch restricted in each way this CPU allows, so a
+# result that hangs on those bits fails here rather than on a newcomer's machine with another CPU.
+while IFS= read -r disable; do
+  [ -n "$disable" ] || continue
+  echo "== pytest -m floatsens (NPY_DISABLE_CPU_FEATURES=\"$disable\") =="
+  NPY_DISABLE_CPU_FEATURES="$disable" CS_BUILD_DIR="$root/build" PYTHONPATH="$root" \
+    "$root/.venv/bin/python" -m pytest "$root/harness/tests" -q -p no:cacheprovider -m floatsens
+done < <(PYTHONPATH="$root" "$root/.venv/bin/python" -m harness.cpu_features)

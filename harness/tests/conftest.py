@@ -29,5 +29,8 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ANN0
 
 def pytest_configure(config):  # noqa: ANN001 - pytest hook
     """Markers (no pytest.ini / pyproject at the repo root: registered here)."""
+    config.addinivalue_line("markers", "floatsens: compares floats computed here with committed data or across "
+                                       "perturbations; scripts/test.sh reruns these with numpy's SIMD dispatch "
+                                       "restricted (harness/cpu_features.py)")
     config.addinivalue_line("markers", "vcan: needs a live SocketCAN interface vcan0 (scripts/vm-test.sh runs these "
                                        "in a VM on hosts without CAN; on Linux with CAN: pytest -m vcan)")

@@ -536,13 +536,57 @@ def test_generator_is_deterministic():
     assert np.random.random() == before
 
 
-def test_committed_generated_track_matches_the_generator():
-    """tracks/gen_1000.csv is `python -m harness.trackgen --seed 1 --cones 1000` (regenerate it when the
-    generator changes on purpose)."""
-    t = load_eufs_csv(TRACKS / "gen_1000.csv")
-    g = trackgen.generate(1, n_cones=1000)
-    assert t.tags == g.tags
-    np.testing.assert_allclose(t.cones_xy_m, g.cones_xy_m, atol=1e-3)
+@pytest.mark.floatsens
+def test_committed_generated_track_matches_the_generator(tmp_path: Path):
+    """tracks/gen_1000.csv is `python -m harness.trackgen --seed 1 --cones 1000`, byte for byte, on every
+    CPU (regenerate it when the generator changes on purpose). The generator's arithmetic is IEEE-exact
+    (harness/detmath.py), so the file does not depend on the machine that wrote it."""
+    out = tmp_path / "gen_1000.csv"
+    assert trackgen.main(["--seed", "1", "--cones", "1000", "--out", str(out)]) == 0
+    assert out.read_bytes() == (TRACKS / "gen_1000.csv").read_bytes(), \
+        "the generator no longer writes tracks/gen_1000.csv: regenerate it if the change is intended"
+
+
+class _UlpNudged:
+    """detmath with every result moved by one ulp (up or down): a stand-in for another CPU's libm."""
+
+    def __init__(self, direction: float) -> None:
+        self._dir = direction
+
+    def _nudge(self, v):  # noqa: ANN001, ANN202 - float or array
+        out = np.nextafter(v, self._dir * np.inf)
+        return float(out) if isinstance(v, float) else out
+
+    def __getattr__(self, name: str):  # noqa: ANN204
+        from harness import detmath
+
+        f = getattr(detmath, name)
+
+        def nudged(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+            r = f(*args, **kwargs)
+            return tuple(self._nudge(v) for v in r) if isinstance(r, tuple) else self._nudge(r)
+
+        return nudged
+
+
+@pytest.mark.floatsens
+@pytest.mark.parametrize("direction", [1.0, -1.0], ids=["up", "down"])
+@pytest.mark.parametrize("kwargs", [{"seed": 1, "n_cones": 1000}, {"seed": 7, "n_cones": 300},
+                                    {"seed": 8, "length_m": 900.0}], ids=lambda k: "-".join(map(str, k.values())))
+def test_generator_does_not_amplify_an_ulp(monkeypatch: pytest.MonkeyPatch, kwargs: dict, direction: float):
+    """The cause of the cross-CPU failure, as a test: with numpy's own sin/cos/tan/arctan2 moved by one
+    ulp (what another CPU's SIMD kernels do), the old generator made a different track (seed 1, 1000
+    cones: centre line 2292 -> 2310 m, cones up to 54-90 m apart), because corner fitting chose which
+    corner to drop with argmin over ratios that tie between neighbouring corners. Now a one-ulp change of
+    every transcendental moves no cone by more than a nanometre."""
+    import harness.track as track_mod
+
+    base = trackgen.generate(**kwargs)
+    monkeypatch.setattr(trackgen, "dm", _UlpNudged(direction))
+    monkeypatch.setattr(track_mod, "dm", _UlpNudged(direction))
+    nudged = trackgen.generate(**kwargs)
+    assert nudged.meta["attempt"] == base.meta["attempt"] and nudged.tags == base.tags
+    assert np.abs(nudged.cones_xy_m - base.cones_xy_m).max() < 1e-9
 
 
 def _check_generated(track: Track) -> None:
