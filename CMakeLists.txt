@@ -32,6 +32,7 @@ set(CS_CORE_SOURCES
   ${PROJECT_SOURCE_DIR}/src/cs_math.c
   ${PROJECT_SOURCE_DIR}/src/cs_rng.c
   ${PROJECT_SOURCE_DIR}/src/cs_params.c
+  ${PROJECT_SOURCE_DIR}/src/cs_calib.c
   ${PROJECT_SOURCE_DIR}/src/cs_motion.c
   ${PROJECT_SOURCE_DIR}/src/cs_sync.c
   ${PROJECT_SOURCE_DIR}/src/cs_grid.c

@@ -98,10 +98,10 @@ int main(int argc, char **argv) {
         }
         /* Process noise to match the exact odometry, so the filter's own random walk does not
          * duplicate the map on the second lap either (the cost per update does not depend on it). */
-        p.noise_along_per_m = p.noise_cross_per_m = 1e-4;
-        p.noise_yaw_per_m = p.noise_yaw_per_rad = 1e-5;
-        p.noise_floor_m = 1e-4;
-        p.noise_floor_rad = 1e-5;
+        p.noise_along_m2_per_m = p.noise_cross_m2_per_m = 1e-8;
+        p.noise_along_slip_m2_per_m_mps2 = 0.0;
+        p.noise_yaw_rad2_per_m = p.noise_yaw_rad2_per_rad = 1e-10;
+        p.noise_yaw_rad2_per_s = 1e-10;
         if (cs_slam_init(&g_slam, cases[c].algo, &p, g_scene.start, 1) != CS_OK) {
             fprintf(stderr, "init failed\n");
             return 1;

@@ -117,6 +117,24 @@ static void latency_json(FILE *f, const char *name, const cs_latency_t *l, bool 
     fprintf(f, "}");
 }
 
+/* What the odometry calibration learnt: value and 1-sigma of each error, in the core's units. */
+static void calibration_json(FILE *s, const cs_slam_t *slam) {
+    cs_calibration_t cal;
+    if (cs_slam_calibration(slam, &cal) != CS_OK) {
+        return;
+    }
+    fprintf(s, "  \"calibration\": {\"gyro_bias_radps\": %.9g, \"gyro_bias_sigma_radps\": %.9g, "
+               "\"wheel_diff_scale\": %.9g, \"wheel_diff_scale_sigma\": %.9g, "
+               "\"wheel_diff_offset_radpm\": %.9g, \"wheel_diff_offset_sigma_radpm\": %.9g, "
+               "\"steer_offset_rad\": %.9g, \"steer_offset_sigma_rad\": %.9g, "
+               "\"understeer_radpmps2\": %.9g, \"understeer_sigma_radpmps2\": %.9g, "
+               "\"n_standstill\": %u, \"n_moving\": %u, \"n_rejected\": %u},\n",
+            cal.gyro_bias_radps, cal.gyro_bias_sigma_radps, cal.wheel_diff_scale, cal.wheel_diff_scale_sigma,
+            cal.wheel_diff_offset_radpm, cal.wheel_diff_offset_sigma_radpm, cal.steer_offset_rad,
+            cal.steer_offset_sigma_rad, cal.understeer_radpmps2, cal.understeer_sigma_radpmps2, cal.n_standstill,
+            cal.n_moving, cal.n_rejected);
+}
+
 bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_t *loop, const cs_replay_counters_t *rc,
                        const char *algorithm, uint64_t seed, char *err, size_t err_len) {
     if (o->poses) {
@@ -157,6 +175,7 @@ bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_
     C(landmark_capacity_overflow); C(associations); C(ambiguous_ignored); C(resamples); C(numeric_failures);
     fprintf(s, "    \"odom_ring_folded\": %llu\n  },\n", (unsigned long long)c->odom_ring_folded);
 #undef C
+    calibration_json(s, loop->slam);
     fprintf(s, "  \"can\": {\"frames\": %llu, \"speeds\": %llu, \"steers\": %llu, \"yaw_rates\": %llu, "
                "\"ignored_id\": %llu, \"rejected_length\": %llu, \"rejected_range\": %llu, \"rejected_unpack\": %llu, "
                "\"speeds_without_steer\": %llu, \"samples\": %llu},\n",

@@ -228,8 +228,7 @@ void cs_ekf_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *o
     /* A landmark an ambiguous observation may have seen is not missed. */
     for (uint32_t i = 0; i < n_pairs; i++) {
         uint32_t index = e->index_of[sc->pairs[i].slot];
-        if (sc->fate[sc->pairs[i].obs] == CS_OBS_AMBIGUOUS && sc->pairs[i].d2 < p->assoc_gate_chi2 &&
-            index != CS_SLOT_NONE) {
+        if (sc->fate[sc->pairs[i].obs] == CS_OBS_AMBIGUOUS && index != CS_SLOT_NONE) {
             e->hit_mark[index] = mark;
         }
     }

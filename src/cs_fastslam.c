@@ -237,13 +237,16 @@ static cs_pose_t sample_pose(cs_rng_t *rng, const double mu[3], double sig[3][3]
     return x;
 }
 
-/* FastSLAM 2.0 proposal: fold one associated observation into the pose Gaussian (mu, sig). */
-static void refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_lm_t *lm, double mu[3],
-                            double sig[3][3]) {
+/* FastSLAM 2.0 proposal: fold one associated observation into the pose Gaussian (mu, sig), and
+ * return its log-likelihood under the proposal so far. Taken in turn, the observations' likelihoods
+ * multiply to the frame's (Montemerlo et al.): each sees the pose as the earlier ones left it, so the
+ * shared pose uncertainty is counted once, not once per cone. */
+static double refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_lm_t *lm, double mu[3],
+                              double sig[3][3]) {
     cs_pose_t m = {mu[0], mu[1], mu[2]};
     double zr, zb, hx[2][3], hm[2][2], r[2][2];
     if (!cs_obs_predict(&m, lm->mx_m, lm->my_m, &zr, &zb, hx, hm)) {
-        return;
+        return 0.0;
     }
     cs_obs_noise(p, o->range_m, r);
     double s[2][2];
@@ -251,7 +254,7 @@ static void refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_lm
     innovation_cov(hx, sig, hm, lm, r, s);
     double det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
     if (!(det > 0.0)) {
-        return;
+        return 0.0;
     }
     double si[2][2] = {{s[1][1] / det, -s[0][1] / det}, {-s[1][0] / det, s[0][0] / det}};
     double sht[3][2]; /* sig Hx^T */
@@ -267,6 +270,7 @@ static void refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_lm
         }
     }
     double nu[2] = {o->range_m - zr, cs_wrap_pi(o->bearing_rad - zb)};
+    double d2 = nu[0] * (si[0][0] * nu[0] + si[0][1] * nu[1]) + nu[1] * (si[1][0] * nu[0] + si[1][1] * nu[1]);
     for (int i = 0; i < 3; i++) {
         mu[i] += k[i][0] * nu[0] + k[i][1] * nu[1];
     }
@@ -286,6 +290,22 @@ static void refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_lm
             sig[i][i] = 0.0;
         }
     }
+    return -0.5 * d2 - LOG_2PI - 0.5 * cs_log(det);
+}
+
+/* Log-likelihood charged for an observation that neither matched nor founded: that of its best pair
+ * (at least the new-landmark threshold's), never better than founding a landmark. */
+static double unmatched_log_weight(const cs_params_t *p, const cs_assoc_scratch_t *sc, uint32_t n_pairs, uint32_t k) {
+    double best = p->new_landmark_log_weight;
+    for (uint32_t i = 0; i < n_pairs; i++) {
+        const cs_assoc_pair_t *pr = &sc->pairs[i];
+        if (pr->obs != k || !(pr->det > 0.0)) {
+            continue;
+        }
+        double lw = -0.5 * pr->d2 - LOG_2PI - 0.5 * cs_log(pr->det);
+        return lw < best ? lw : best; /* pairs are sorted: the first is the best */
+    }
+    return best;
 }
 
 static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_t *mo, const cs_obs_t *obs,
@@ -369,28 +389,12 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
     }
     cs_assoc_solve(p, obs, sc->pairs, n_pairs, n_obs, sc->min_d2, sc->assign, sc->fate);
 
-    /* Importance weight at the predicted pose (from the association's own innovations), and the
-     * proposal refined by each matched observation in turn. */
+    /* The proposal refined by each matched observation in turn, and the importance weight from the
+     * same sequence. An observation left unmatched near a landmark (ambiguous, or between the gate
+     * and the new-landmark threshold) still costs the particle its nearest candidate's likelihood:
+     * otherwise a particle that drifts until its detections fall outside every gate would score
+     * better than one that explains them. */
     double log_w = 0.0;
-    double det_product = 1.0;
-    uint32_t n_dets = 0;
-    for (uint32_t i = 0; i < n_pairs; i++) {
-        const cs_assoc_pair_t *pr = &sc->pairs[i];
-        if (sc->fate[pr->obs] != CS_OBS_MATCHED || sc->assign[pr->obs] != pr->slot) {
-            continue;
-        }
-        log_w += -0.5 * pr->d2 - LOG_2PI;
-        /* Multiply the determinants, taking a log every few (one log per 8 instead of per pair). */
-        det_product *= pr->det;
-        if (++n_dets == 8) {
-            log_w -= 0.5 * cs_log(det_product);
-            det_product = 1.0;
-            n_dets = 0;
-        }
-    }
-    if (n_dets > 0) {
-        log_w -= 0.5 * cs_log(det_product);
-    }
     double mu[3] = {pred.x_m, pred.y_m, pred.yaw_rad};
     double sig[3][3];
     memcpy(sig, q, sizeof sig);
@@ -400,8 +404,10 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
         } else if (sc->fate[k] == CS_OBS_MATCHED) {
             const cs_lm_t *lm = lm_get(fs, pt, sc->assign[k]);
             if (lm != NULL) {
-                refine_proposal(p, &obs[k], lm, mu, sig);
+                log_w += refine_proposal(p, &obs[k], lm, mu, sig);
             }
+        } else {
+            log_w += unmatched_log_weight(p, sc, n_pairs, k);
         }
     }
     cs_pose_t x = sample_pose(&slam->rng, mu, sig);
@@ -418,8 +424,8 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
     uint32_t mark = fs->mark_counter;
     /* A landmark an ambiguous observation may have seen is not missed. */
     for (uint32_t i = 0; i < n_pairs; i++) {
-        if (sc->fate[sc->pairs[i].obs] == CS_OBS_AMBIGUOUS && sc->pairs[i].d2 < p->assoc_gate_chi2) {
-            fs->hit_mark[sc->pairs[i].slot] = mark;
+        if (sc->fate[sc->pairs[i].obs] == CS_OBS_AMBIGUOUS) {
+            fs->hit_mark[sc->pairs[i].slot] = mark; /* every pair is within new_landmark_chi2 */
         }
     }
     /* Landmark updates from the sampled pose. */

@@ -10,6 +10,7 @@ void cs_motion_identity(cs_motion_t *m) {
     m->dyaw_rad = 0.0;
     m->dist_m = 0.0;
     m->turn_rad = 0.0;
+    m->dt_s = 0.0;
     m->accel_mps2 = 0.0;
 }
 
@@ -21,6 +22,7 @@ void cs_motion_compose(cs_motion_t *acc, const cs_motion_t *seg) {
     acc->dyaw_rad = cs_wrap_pi(acc->dyaw_rad + seg->dyaw_rad);
     acc->dist_m += seg->dist_m;
     acc->turn_rad += seg->turn_rad;
+    acc->dt_s += seg->dt_s;
 }
 
 void cs_motion_arc(double speed_mps, double yaw_rate_radps, double dt_s, cs_motion_t *out) {
@@ -40,6 +42,7 @@ void cs_motion_arc(double speed_mps, double yaw_rate_radps, double dt_s, cs_moti
     out->dyaw_rad = dyaw;
     out->dist_m = fabs(dist);
     out->turn_rad = fabs(dyaw);
+    out->dt_s = dt_s;
     out->accel_mps2 = 0.0;
 }
 
@@ -61,85 +64,24 @@ double cs_motion_speed_mps(const cs_params_t *p, const cs_odom_sample_t *s) {
     return 0.5 * (rear + front);
 }
 
-/* Variance of the kinematic yaw rate from the steering sigma: d(kin)/d(steer) = v (1 + tan^2) / L. */
-static double kin_var(const cs_params_t *p, double speed_mps, double t) {
-    double dkin = fabs(speed_mps) * (1.0 + t * t) / p->wheelbase_m * p->steer_sigma_rad;
-    return dkin * dkin + 1e-12;
-}
-
-double cs_motion_yaw_rate_radps(const cs_params_t *p, double speed_mps, double steer_rad, bool has_yaw_rate,
-                                double yaw_rate_radps, double yaw_bias_var_radps2) {
-    double t = cs_tan(steer_rad);
-    double kin = speed_mps * t / p->wheelbase_m;
-    if (!has_yaw_rate) {
-        return kin;
-    }
-    double var_kin = kin_var(p, speed_mps, t);
-    double var_gyro = p->yaw_rate_sigma_radps * p->yaw_rate_sigma_radps + yaw_bias_var_radps2;
-    return (kin * var_gyro + yaw_rate_radps * var_kin) / (var_kin + var_gyro);
-}
-
-void cs_gyro_bias_init(const cs_params_t *p, cs_gyro_bias_t *g) {
-    g->bias_radps = 0.0;
-    g->var_radps2 = p->gyro_bias_sigma_radps * p->gyro_bias_sigma_radps;
-    g->last_us = 0;
-    g->have_last = false;
-    g->n_updates = 0;
-}
-
-void cs_gyro_bias_update(const cs_params_t *p, cs_gyro_bias_t *g, cs_time_us_t stamp_us, double speed_mps,
-                         double steer_rad, double yaw_rate_radps) {
-    if (!(p->gyro_bias_sigma_radps > 0.0)) {
-        return;
-    }
-    if (g->have_last && stamp_us > g->last_us) {
-        double dt_s = (double)(stamp_us - g->last_us) * 1e-6;
-        g->var_radps2 += p->gyro_bias_walk_radps * p->gyro_bias_walk_radps * dt_s;
-        double cap = p->gyro_bias_sigma_radps * p->gyro_bias_sigma_radps;
-        if (g->var_radps2 > cap) {
-            g->var_radps2 = cap; /* never less certain than the prior */
-        }
-    }
-    g->last_us = stamp_us;
-    g->have_last = true;
-    double t = cs_tan(steer_rad);
-    double kin = speed_mps * t / p->wheelbase_m;
-    /* Hard cornering is where tyre slip makes the kinematic rate wrong: learn only below the limit. */
-    if (fabs(speed_mps * kin) > p->gyro_bias_max_lat_accel_mps2) {
-        return;
-    }
-    double r = p->yaw_rate_sigma_radps * p->yaw_rate_sigma_radps + kin_var(p, speed_mps, t);
-    double s = g->var_radps2 + r;
-    double nu = (yaw_rate_radps - kin) - g->bias_radps;
-    if (nu * nu > 25.0 * s) {
-        return; /* a 5-sigma residual is a glitch (or slip), not bias */
-    }
-    double k = g->var_radps2 / s;
-    g->bias_radps += k * nu;
-    g->var_radps2 *= (1.0 - k);
-    if (g->n_updates < UINT32_MAX) {
-        g->n_updates++;
-    }
-}
-
-void cs_motion_sigmas(const cs_params_t *p, const cs_motion_t *m, double *along_m, double *cross_m, double *yaw_rad) {
-    /* Wheel slip makes the wheel-speed distance err in proportion to the acceleration, and in one
-     * direction for a whole acceleration phase: a sigma that grows with |a| covers it. */
-    *along_m = (p->noise_along_per_m + p->noise_along_per_mps2 * m->accel_mps2) * m->dist_m + p->noise_floor_m;
-    *cross_m = p->noise_cross_per_m * m->dist_m + p->noise_floor_m;
-    *yaw_rad = p->noise_yaw_per_m * m->dist_m + p->noise_yaw_per_rad * m->turn_rad + p->noise_floor_rad;
-}
-
 void cs_motion_covariance(const cs_params_t *p, const cs_motion_t *m, double yaw_rad, double q[3][3]) {
-    double sa, sc, sy;
-    cs_motion_sigmas(p, m, &sa, &sc, &sy);
+    /* Random walks in distance, time and turning: variances add, so splitting a motion into more
+     * steps (a faster perception rate) gives the same total. */
+    double d = m->dist_m;
+    double va = (p->noise_along_m2_per_m + p->noise_along_slip_m2_per_m_mps2 * m->accel_mps2) * d;
+    double vc = p->noise_cross_m2_per_m * d;
+    double vy = p->noise_yaw_rad2_per_m * d + p->noise_yaw_rad2_per_s * m->dt_s + p->noise_yaw_rad2_per_rad * m->turn_rad;
+    /* A heading error that builds up over the motion moves its end sideways: integrating a random
+     * walk in heading over the distance d adds vy d^2 / 3 across track, correlated vy d / 2 with
+     * the heading. (Kept positive definite: det = vc vy + vy^2 d^2 / 12.) */
+    double vl = vc + vy * d * d / 3.0;
+    double cly = vy * d / 2.0;
     double s, c;
     cs_sincos(yaw_rad, &s, &c);
-    double va = sa * sa, vc = sc * sc;
-    q[0][0] = c * c * va + s * s * vc;
-    q[1][1] = s * s * va + c * c * vc;
-    q[0][1] = q[1][0] = c * s * (va - vc);
-    q[0][2] = q[2][0] = 0.0;
-    q[1][2] = q[2][1] = 0.0;
-    q[2][2] = sy * sy;
+    q[0][0] = c * c * va + s * s * vl;
+    q[1][1] = s * s * va + c * c * vl;
+    q[0][1] = q[1][0] = c * s * (va - vl);
+    q[0][2] = q[2][0] = -s * cly;
+    q[1][2] = q[2][1] = c * cly;
+    q[2][2] = vy;
 }

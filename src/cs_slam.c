@@ -5,6 +5,7 @@
 #include <string.h>
 
 #include "cs_assoc.h"
+#include "cs_calib.h"
 #include "cs_filter.h"
 #include "cs_math.h"
 #include "cs_motion.h"
@@ -74,7 +75,7 @@ cs_status_t cs_slam_init(cs_slam_t *slam, cs_algorithm_t algorithm, const cs_par
     slam->params = *params;
     memset(&slam->counters, 0, sizeof slam->counters);
     cs_sync_init(&slam->sync);
-    cs_gyro_bias_init(params, &slam->gyro_bias);
+    cs_calib_init(params, &slam->calib);
     cs_rng_seed(&slam->rng, seed);
     start.yaw_rad = cs_wrap_pi(start.yaw_rad);
     memset(&slam->estimate, 0, sizeof slam->estimate);
@@ -110,27 +111,27 @@ cs_status_t cs_slam_add_odometry(cs_slam_t *slam, const cs_odom_sample_t *sample
         slam->counters.odom_rejected_input++;
         return CS_E_INPUT;
     }
-    cs_odom_entry_t e;
-    e.stamp_us = sample->stamp_us;
-    e.speed_mps = cs_motion_speed_mps(p, sample);
-    e.steer_rad = sample->steer_rad;
-    e.has_yaw_rate = sample->has_yaw_rate;
-    e.yaw_rate_radps = 0.0;
-    e.yaw_bias_var_radps2 = 0.0;
     if (slam->sync.count > 0 && sample->stamp_us <= slam->sync.ring[(slam->sync.head + slam->sync.count - 1) %
                                                                      CS_ODOM_RING_LEN].stamp_us) {
         slam->counters.odom_rejected_stale++;
         return CS_E_STALE;
     }
-    if (sample->has_yaw_rate) {
-        /* Correct with the bias learnt so far (from earlier samples), then learn from this one. */
-        cs_gyro_bias_t *g = &slam->gyro_bias;
-        e.yaw_rate_radps = sample->yaw_rate_radps - g->bias_radps;
-        e.yaw_bias_var_radps2 = g->var_radps2;
-        cs_gyro_bias_update(p, g, sample->stamp_us, e.speed_mps, e.steer_rad, sample->yaw_rate_radps);
-    }
+    cs_calib_input_t in;
+    in.stamp_us = sample->stamp_us;
+    in.speed_mps = cs_motion_speed_mps(p, sample);
+    in.steer_rad = sample->steer_rad;
+    in.wheel_yaw_radps = (sample->wheel_rr_radps - sample->wheel_rl_radps) * p->wheel_radius_m / p->track_width_m;
+    in.has_gyro = sample->has_yaw_rate;
+    in.gyro_radps = sample->has_yaw_rate ? sample->yaw_rate_radps : 0.0;
+    in.standstill = w[0] == 0.0 && w[1] == 0.0 && w[2] == 0.0 && w[3] == 0.0;
+    cs_odom_entry_t e;
+    e.stamp_us = sample->stamp_us;
+    e.speed_mps = in.speed_mps;
+    /* Correct with what was learnt from earlier samples, then learn from this one. */
+    cs_calib_yaw_rate(p, &slam->calib, &in, &e.yaw_rate_radps, &e.yaw_var_radps2);
+    cs_calib_update(p, &slam->calib, &in);
     bool folded;
-    cs_status_t st = cs_sync_push(&slam->sync, p, &e, &folded);
+    cs_status_t st = cs_sync_push(&slam->sync, &e, &folded);
     if (st != CS_OK) {
         slam->counters.odom_rejected_stale++;
         return st;
@@ -161,7 +162,7 @@ cs_status_t cs_slam_add_frame(cs_slam_t *slam, const cs_frame_t *frame) {
     uint32_t n = cs_obs_prepare(&slam->params, frame, obs, &slam->counters);
     cs_motion_t motion;
     bool extrapolated;
-    cs_sync_advance(&slam->sync, &slam->params, frame->stamp_us, &motion, &extrapolated);
+    cs_sync_advance(&slam->sync, frame->stamp_us, &motion, &extrapolated);
     if (extrapolated) {
         slam->counters.frames_extrapolated++;
     }
@@ -198,7 +199,7 @@ cs_status_t cs_slam_get_pose_predicted(const cs_slam_t *slam, cs_pose_estimate_t
         return CS_OK;
     }
     cs_motion_t m;
-    cs_sync_peek_newest(&slam->sync, &slam->params, &m);
+    cs_sync_peek_newest(&slam->sync, &m);
     out->pose = cs_pose_apply(slam->estimate.pose, &m);
     const cs_odom_entry_t *newest = &slam->sync.ring[(slam->sync.head + slam->sync.count - 1) % CS_ODOM_RING_LEN];
     if (newest->stamp_us > out->stamp_us) {
@@ -301,4 +302,28 @@ double cs_slam_neff(const cs_slam_t *slam) {
         return 0.0;
     }
     return slam->algorithm == CS_ALGO_EKF ? 1.0 : slam->u.fs.neff;
+}
+
+cs_status_t cs_slam_calibration(const cs_slam_t *slam, cs_calibration_t *out) {
+    if (slam == NULL || out == NULL) {
+        return CS_E_ARG;
+    }
+    if (!ready(slam)) {
+        return CS_E_STATE;
+    }
+    const cs_calib_t *c = &slam->calib;
+    out->gyro_bias_radps = c->x[CS_CAL_GYRO_BIAS];
+    out->gyro_bias_sigma_radps = cs_sqrt(c->P[CS_CAL_GYRO_BIAS][CS_CAL_GYRO_BIAS]);
+    out->wheel_diff_scale = c->x[CS_CAL_DIFF_SCALE];
+    out->wheel_diff_scale_sigma = cs_sqrt(c->P[CS_CAL_DIFF_SCALE][CS_CAL_DIFF_SCALE]);
+    out->wheel_diff_offset_radpm = c->x[CS_CAL_DIFF_OFFSET];
+    out->wheel_diff_offset_sigma_radpm = cs_sqrt(c->P[CS_CAL_DIFF_OFFSET][CS_CAL_DIFF_OFFSET]);
+    out->steer_offset_rad = c->x[CS_CAL_STEER_OFFSET];
+    out->steer_offset_sigma_rad = cs_sqrt(c->P[CS_CAL_STEER_OFFSET][CS_CAL_STEER_OFFSET]);
+    out->understeer_radpmps2 = c->x[CS_CAL_UNDERSTEER];
+    out->understeer_sigma_radpmps2 = cs_sqrt(c->P[CS_CAL_UNDERSTEER][CS_CAL_UNDERSTEER]);
+    out->n_standstill = c->n_standstill;
+    out->n_moving = c->n_moving;
+    out->n_rejected = c->n_rejected;
+    return CS_OK;
 }

@@ -18,10 +18,9 @@ void cs_sync_init(cs_sync_t *sync) {
     sync->last_frame_us = 0;
 }
 
-/* Speed, steer and yaw rate at time t: linear between the samples that straddle t, the first before
- * the history, the newest after it. */
-static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *steer, double *rate, bool *has_rate,
-                        double *bias_var) {
+/* Speed and yaw rate at time t: linear between the samples that straddle t, the first before the
+ * history, the newest after it. */
+static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *rate) {
     const cs_odom_entry_t *first = entry(s, 0);
     const cs_odom_entry_t *last = entry(s, s->count - 1);
     const cs_odom_entry_t *a = first, *b = first;
@@ -38,39 +37,30 @@ static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *s
     }
     if (a == b) {
         *v = a->speed_mps;
-        *steer = a->steer_rad;
         *rate = a->yaw_rate_radps;
-        *has_rate = a->has_yaw_rate;
-        *bias_var = a->yaw_bias_var_radps2;
         return;
     }
     double f = (double)(t - a->stamp_us) / (double)(b->stamp_us - a->stamp_us);
     *v = a->speed_mps + f * (b->speed_mps - a->speed_mps);
-    *steer = a->steer_rad + f * (b->steer_rad - a->steer_rad);
-    *has_rate = a->has_yaw_rate && b->has_yaw_rate;
-    *rate = *has_rate ? a->yaw_rate_radps + f * (b->yaw_rate_radps - a->yaw_rate_radps) : 0.0;
-    *bias_var = b->yaw_bias_var_radps2;
+    *rate = a->yaw_rate_radps + f * (b->yaw_rate_radps - a->yaw_rate_radps);
 }
 
 /* One piece [t0, t1] with the controls at its midpoint: for controls linear in time the midpoint
  * value is the exact average over the piece. */
-static void integrate_piece(const cs_sync_t *s, const cs_params_t *p, cs_time_us_t t0, cs_time_us_t t1,
-                            cs_motion_t *acc) {
+static void integrate_piece(const cs_sync_t *s, cs_time_us_t t0, cs_time_us_t t1, cs_motion_t *acc) {
     if (t1 <= t0) {
         return;
     }
-    double v, steer, rate, bias_var;
-    bool has_rate;
+    double v, rate;
     cs_time_us_t mid = t0 + (t1 - t0) / 2;
-    controls_at(s, mid, &v, &steer, &rate, &has_rate, &bias_var);
-    double w = cs_motion_yaw_rate_radps(p, v, steer, has_rate, rate, bias_var);
+    controls_at(s, mid, &v, &rate);
     cs_motion_t seg;
-    cs_motion_arc(v, w, (double)(t1 - t0) * 1e-6, &seg);
+    cs_motion_arc(v, rate, (double)(t1 - t0) * 1e-6, &seg);
     cs_motion_compose(acc, &seg);
 }
 
 /* Motion from base_us to t through every sample stamp in between. */
-static void integrate(const cs_sync_t *s, const cs_params_t *p, cs_time_us_t t, cs_motion_t *acc) {
+static void integrate(const cs_sync_t *s, cs_time_us_t t, cs_motion_t *acc) {
     cs_time_us_t from = s->base_us;
     for (uint32_t i = 0; i < s->count && from < t; i++) {
         cs_time_us_t st = entry(s, i)->stamp_us;
@@ -78,13 +68,13 @@ static void integrate(const cs_sync_t *s, const cs_params_t *p, cs_time_us_t t, 
             continue;
         }
         cs_time_us_t to = st < t ? st : t;
-        integrate_piece(s, p, from, to, acc);
+        integrate_piece(s, from, to, acc);
         from = to;
     }
-    integrate_piece(s, p, from, t, acc);
+    integrate_piece(s, from, t, acc);
 }
 
-cs_status_t cs_sync_push(cs_sync_t *sync, const cs_params_t *p, const cs_odom_entry_t *e, bool *folded) {
+cs_status_t cs_sync_push(cs_sync_t *sync, const cs_odom_entry_t *e, bool *folded) {
     *folded = false;
     if (sync->count > 0 && e->stamp_us <= entry(sync, sync->count - 1)->stamp_us) {
         return CS_E_STALE;
@@ -97,7 +87,7 @@ cs_status_t cs_sync_push(cs_sync_t *sync, const cs_params_t *p, const cs_odom_en
         /* Fold [base, second-oldest stamp] into pending, then drop the oldest. */
         cs_time_us_t to = entry(sync, 1)->stamp_us;
         if (to > sync->base_us) {
-            integrate(sync, p, to, &sync->pending);
+            integrate(sync, to, &sync->pending);
             sync->base_us = to;
         }
         sync->head = (sync->head + 1) % CS_ODOM_RING_LEN;
@@ -125,16 +115,15 @@ cs_status_t cs_sync_check_frame(const cs_sync_t *sync, const cs_params_t *p, cs_
     return CS_OK;
 }
 
-void cs_sync_advance(cs_sync_t *sync, const cs_params_t *p, cs_time_us_t t_us, cs_motion_t *out, bool *extrapolated) {
+void cs_sync_advance(cs_sync_t *sync, cs_time_us_t t_us, cs_motion_t *out, bool *extrapolated) {
     /* The mean acceleration since the last frame, from the speeds at both ends (per-sample
      * differences of quantised wheel speeds would be mostly noise). */
-    double v0, v1, steer, rate, bias_var;
-    bool has_rate;
+    double v0, v1, rate;
     cs_time_us_t from_us = sync->have_frame ? sync->last_frame_us : sync->base_us;
-    controls_at(sync, from_us, &v0, &steer, &rate, &has_rate, &bias_var);
-    controls_at(sync, t_us, &v1, &steer, &rate, &has_rate, &bias_var);
+    controls_at(sync, from_us, &v0, &rate);
+    controls_at(sync, t_us, &v1, &rate);
     *out = sync->pending;
-    integrate(sync, p, t_us, out);
+    integrate(sync, t_us, out);
     out->accel_mps2 = t_us > from_us ? fabs(v1 - v0) / ((double)(t_us - from_us) * 1e-6) : 0.0;
     *extrapolated = t_us > entry(sync, sync->count - 1)->stamp_us;
     cs_motion_identity(&sync->pending);
@@ -148,13 +137,13 @@ void cs_sync_advance(cs_sync_t *sync, const cs_params_t *p, cs_time_us_t t_us, c
     }
 }
 
-void cs_sync_peek_newest(const cs_sync_t *sync, const cs_params_t *p, cs_motion_t *out) {
+void cs_sync_peek_newest(const cs_sync_t *sync, cs_motion_t *out) {
     *out = sync->pending;
     if (sync->count == 0) {
         return;
     }
     cs_time_us_t newest = entry(sync, sync->count - 1)->stamp_us;
     if (newest > sync->base_us) {
-        integrate(sync, p, newest, out);
+        integrate(sync, newest, out);
     }
 }

@@ -66,13 +66,16 @@ void cs_scene_params(const cs_scene_t *scene, cs_params_t *p) {
     p->obs_sigma_bearing_rad = scene->cfg.sigma_bearing_rad;
     p->obs_max_range_m = scene->cfg.max_range_m;
     p->obs_fov_rad = scene->cfg.fov_rad;
-    /* The scene's odometry has no slip or quantisation (wheel sigma 0.05 rad/s, steering 0.002 rad):
-     * a tenth of the default motion noise matches it; an over-stated process noise lets particles
-     * random-walk between sparse observations. */
-    p->noise_along_per_m *= 0.1;
-    p->noise_cross_per_m *= 0.1;
-    p->noise_yaw_per_m *= 0.1;
-    p->noise_yaw_per_rad *= 0.1;
+    /* The scene's odometry has no slip, quantisation or calibration error (wheel sigma 0.05 rad/s,
+     * steering 0.002 rad): a hundredth of the default motion variances (a tenth of the sigmas)
+     * matches it; an over-stated process noise lets particles random-walk between sparse
+     * observations. */
+    p->noise_along_m2_per_m *= 0.01;
+    p->noise_along_slip_m2_per_m_mps2 *= 0.01;
+    p->noise_cross_m2_per_m *= 0.01;
+    p->noise_yaw_rad2_per_m *= 0.01;
+    p->noise_yaw_rad2_per_s *= 0.01;
+    p->noise_yaw_rad2_per_rad *= 0.01;
 }
 
 static uint64_t frame_index_time_us(double t_s) {
@@ -87,8 +90,13 @@ uint32_t cs_scene_run(const cs_scene_t *scene, cs_slam_t *slam, cs_scene_frame_c
     cs_rng_seed(&rng, cfg->seed);
     double duration_s = cfg->laps * 2.0 * PI * cfg->centre_radius_m / cfg->speed_mps;
     double steer = atan(p->wheelbase_m / cfg->centre_radius_m);
-    double rear_w = cfg->speed_mps / p->wheel_radius_m;
-    double front_w = rear_w / cos(steer);
+    /* Each wheel rolls at its own distance from the turn centre (rigid body about the rear axle). */
+    double rate = cfg->speed_mps / cfg->centre_radius_m;
+    double half_t = 0.5 * p->track_width_m;
+    double rl_w = (cfg->speed_mps - rate * half_t) / p->wheel_radius_m;
+    double rr_w = (cfg->speed_mps + rate * half_t) / p->wheel_radius_m;
+    double fl_w = hypot(cfg->speed_mps - rate * half_t, rate * p->wheelbase_m) / p->wheel_radius_m;
+    double fr_w = hypot(cfg->speed_mps + rate * half_t, rate * p->wheelbase_m) / p->wheel_radius_m;
     const cs_time_us_t t0_us = 1000000; /* stamps start at 1 s */
     uint64_t n_odom = (uint64_t)(duration_s * cfg->odom_hz);
     double frame_dt = 1.0 / cfg->frame_hz;
@@ -101,10 +109,10 @@ uint32_t cs_scene_run(const cs_scene_t *scene, cs_slam_t *slam, cs_scene_frame_c
         cs_odom_sample_t o;
         memset(&o, 0, sizeof o);
         o.stamp_us = t0_us + (cs_time_us_t)frame_index_time_us(t);
-        o.wheel_fl_radps = front_w + cfg->sigma_wheel_radps * cs_rng_gauss(&rng);
-        o.wheel_fr_radps = front_w + cfg->sigma_wheel_radps * cs_rng_gauss(&rng);
-        o.wheel_rl_radps = rear_w + cfg->sigma_wheel_radps * cs_rng_gauss(&rng);
-        o.wheel_rr_radps = rear_w + cfg->sigma_wheel_radps * cs_rng_gauss(&rng);
+        o.wheel_fl_radps = fl_w + cfg->sigma_wheel_radps * cs_rng_gauss(&rng);
+        o.wheel_fr_radps = fr_w + cfg->sigma_wheel_radps * cs_rng_gauss(&rng);
+        o.wheel_rl_radps = rl_w + cfg->sigma_wheel_radps * cs_rng_gauss(&rng);
+        o.wheel_rr_radps = rr_w + cfg->sigma_wheel_radps * cs_rng_gauss(&rng);
         o.steer_rad = steer + cfg->sigma_steer_rad * cs_rng_gauss(&rng);
         cs_status_t ost = cs_slam_add_odometry(slam, &o);
         (void)ost; /* rejections are counted by the core; tests read the counters */

@@ -74,84 +74,64 @@ static void wheel_speeds_to_speed(void) {
     s.wheel_fl_radps = s.wheel_fr_radps = v / p.wheel_radius_m / cos(steer);
     s.steer_rad = steer;
     CS_CHECK_NEAR(cs_motion_speed_mps(&p, &s), v, 1e-12);
-    /* Kinematic yaw rate v tan(d) / L; a yaw-rate measurement pulls the fused value toward it. */
-    double kin = cs_motion_yaw_rate_radps(&p, v, steer, false, 0.0, 0.0);
-    CS_CHECK_NEAR(kin, v * tan(steer) / p.wheelbase_m, 1e-12);
-    double fused = cs_motion_yaw_rate_radps(&p, v, steer, true, kin + 0.1, 0.0);
-    CS_CHECK(fused > kin && fused < kin + 0.1);
-    /* At standstill the kinematic rate is exact (zero), so it dominates any gyro offset. */
-    CS_CHECK_NEAR(cs_motion_yaw_rate_radps(&p, 0.0, 0.3, true, 0.05, 0.0), 0.0, 1e-6);
 }
 
-static void noise_grows_with_distance_and_turning(void) {
+static void noise_grows_with_distance_time_and_turning(void) {
     cs_params_t p;
     cs_params_default(&p);
     cs_motion_t a, b, c;
     cs_motion_arc(5.0, 0.0, 0.1, &a);
     cs_motion_arc(5.0, 0.0, 1.0, &b);
     cs_motion_arc(5.0, 1.0, 1.0, &c);
-    double sa1, sc1, sy1, sa2, sc2, sy2, sa3, sc3, sy3;
-    cs_motion_sigmas(&p, &a, &sa1, &sc1, &sy1);
-    cs_motion_sigmas(&p, &b, &sa2, &sc2, &sy2);
-    cs_motion_sigmas(&p, &c, &sa3, &sc3, &sy3);
-    CS_CHECK(sa2 > sa1 && sc2 > sc1 && sy2 > sy1);
-    CS_CHECK(sy3 > sy2);
+    double qa[3][3], qb[3][3], qc[3][3];
+    cs_motion_covariance(&p, &a, 0.0, qa);
+    cs_motion_covariance(&p, &b, 0.0, qb);
+    cs_motion_covariance(&p, &c, 0.0, qc);
+    CS_CHECK(qb[0][0] > qa[0][0] && qb[1][1] > qa[1][1] && qb[2][2] > qa[2][2]);
+    CS_CHECK(qc[2][2] > qb[2][2]);
+    /* Heading 0: along track is x, across is y, and a heading error moves the end sideways (+y for a
+     * turn to the left): positive y-yaw correlation, none between x and yaw. */
+    CS_CHECK_NEAR(qb[0][0], (p.noise_along_m2_per_m) * 5.0, 1e-15);
+    CS_CHECK(qb[1][2] > 0.0);
+    CS_CHECK_NEAR(qb[0][2], 0.0, 1e-18);
+    double d = 5.0, vy = qb[2][2];
+    CS_CHECK_NEAR(qb[1][1], p.noise_cross_m2_per_m * d + vy * d * d / 3.0, 1e-15);
+    CS_CHECK_NEAR(qb[1][2], vy * d / 2.0, 1e-15);
+    /* Heading +y: along-track variance lands on y. */
     double q[3][3];
     cs_motion_covariance(&p, &b, CS_HALF_PI, q);
-    /* Heading +y: along-track variance lands on y. */
-    CS_CHECK_NEAR(q[1][1], sa2 * sa2, 1e-15);
-    CS_CHECK_NEAR(q[0][0], sc2 * sc2, 1e-15);
+    CS_CHECK_NEAR(q[1][1], qb[0][0], 1e-15);
+    CS_CHECK_NEAR(q[0][0], qb[1][1], 1e-15);
+    /* Standing still, the heading still grows with time (what the calibration has not learnt). */
+    cs_motion_t still;
+    cs_motion_arc(0.0, 0.0, 2.0, &still);
+    cs_motion_covariance(&p, &still, 0.0, q);
+    CS_CHECK_NEAR(q[2][2], p.noise_yaw_rad2_per_s * 2.0, 1e-18);
 }
 
-/* The gyro bias estimate converges to the true bias: fast at standstill (the kinematic rate is exactly
- * zero there), and while driving a noisy, steered course; it ignores hard cornering. */
-static void gyro_bias_converges(void) {
+/* The same stretch of road in one step or in ten: the same process covariance (random walks add), so
+ * the filter's trust in odometry does not depend on the perception rate. */
+static void noise_does_not_depend_on_the_step(void) {
     cs_params_t p;
     cs_params_default(&p);
-    CS_CHECK(p.gyro_bias_sigma_radps > 0.0); /* on by default */
-    const double bias = 0.00175;             /* 0.1 deg/s */
-    cs_rng_t rng;
-    cs_rng_seed(&rng, 7);
-    cs_gyro_bias_t g;
-    cs_gyro_bias_init(&p, &g);
-    CS_CHECK_NEAR(g.bias_radps, 0.0, 0.0);
-    cs_time_us_t t = 0;
-    /* 1 s standing still at 100 Hz. */
-    for (int i = 0; i < 100; i++, t += 10000) {
-        cs_gyro_bias_update(&p, &g, t, 0.0, 0.0, bias + p.yaw_rate_sigma_radps * cs_rng_gauss(&rng));
+    cs_motion_t whole, piece;
+    cs_motion_arc(8.0, 0.0, 1.0, &whole);
+    double qw[3][3], qp[3][3], sum[3][3] = {{0}};
+    cs_motion_covariance(&p, &whole, 0.0, qw);
+    cs_motion_arc(8.0, 0.0, 0.1, &piece);
+    cs_motion_covariance(&p, &piece, 0.0, qp);
+    for (int i = 0; i < 3; i++) {
+        sum[i][i] = 10.0 * qp[i][i];
     }
-    CS_CHECK_NEAR(g.bias_radps, bias, 4.0 * p.yaw_rate_sigma_radps / 10.0); /* 4 sigma of a 100-sample mean */
-    /* Reset, then 60 s of driving at 8 m/s with a slowly weaving, noisily measured steering angle. */
-    cs_gyro_bias_init(&p, &g);
-    double worst_late = 0.0;
-    for (int i = 0; i < 6000; i++, t += 10000) {
-        double steer = 0.05 * cs_sin(0.01 * (double)i);
-        double v = 8.0;
-        double rate = v * cs_tan(steer) / p.wheelbase_m;
-        double steer_meas = steer + p.steer_sigma_rad * cs_rng_gauss(&rng);
-        cs_gyro_bias_update(&p, &g, t, v, steer_meas, rate + bias + p.yaw_rate_sigma_radps * cs_rng_gauss(&rng));
-        if (i > 3000 && fabs(g.bias_radps - bias) > worst_late) {
-            worst_late = fabs(g.bias_radps - bias);
-        }
-    }
-    CS_CHECK(worst_late < 0.3 * bias);
-    CS_CHECK(g.var_radps2 < 2e-7); /* sigma under 0.45 mrad/s: the random walk keeps it from zero */
-    /* Hard cornering (lateral acceleration above the limit) teaches nothing, even a wildly off rate. */
-    double before = g.bias_radps;
-    uint32_t n_before = g.n_updates;
-    double steer = 0.3, v = 10.0; /* v^2 tan(steer) / L ~ 20 m/s^2 */
-    cs_gyro_bias_update(&p, &g, t, v, steer, v * cs_tan(steer) / p.wheelbase_m + 0.5);
-    CS_CHECK_NEAR(g.bias_radps, before, 0.0);
-    CS_CHECK_EQ_INT(g.n_updates, n_before);
-    /* Off when the prior sigma is zero. */
-    p.gyro_bias_sigma_radps = 0.0;
-    cs_gyro_bias_init(&p, &g);
-    cs_gyro_bias_update(&p, &g, t, 0.0, 0.0, 0.1);
-    CS_CHECK_NEAR(g.bias_radps, 0.0, 0.0);
+    CS_CHECK_NEAR(sum[0][0], qw[0][0], 1e-15);
+    CS_CHECK_NEAR(sum[2][2], qw[2][2], 1e-15);
+    /* across track, the coupling term makes one long step more uncertain than ten short ones only by
+     * the heading error carried within the step: the random-walk part is the same */
+    CS_CHECK(sum[1][1] <= qw[1][1] && sum[1][1] >= p.noise_cross_m2_per_m * 8.0 - 1e-15);
 }
 
-/* End to end through cs_slam: a straight, standing start with a biased gyro. With the bias learnt,
- * the heading stays put; the old 90 %-gyro fusion without it drifted by the bias times the time. */
+/* End to end through cs_slam: a straight, standing start with a biased gyro. With the bias learnt at
+ * standstill, the heading stays put; without calibration it drifts by the bias times the time. */
 static cs_slam_t g_slam;
 static double heading_after_drive(const cs_params_t *p) {
     cs_pose_t start = {0.0, 0.0, 0.0};
@@ -161,8 +141,8 @@ static double heading_after_drive(const cs_params_t *p) {
     cs_rng_t rng;
     cs_rng_seed(&rng, 3);
     const double bias = 0.00175;
-    for (int i = 0; i < 3000; i++) { /* 2 s standing, then 28 s at 10 m/s, straight */
-        double v = i < 200 ? 0.0 : 10.0;
+    for (int i = 0; i < 3000; i++) { /* 5 s standing, then 25 s at 10 m/s, straight */
+        double v = i < 500 ? 0.0 : 10.0;
         cs_odom_sample_t s = {0};
         s.stamp_us = (cs_time_us_t)i * 10000;
         s.wheel_fl_radps = s.wheel_fr_radps = s.wheel_rl_radps = s.wheel_rr_radps = v / p->wheel_radius_m;
@@ -190,28 +170,31 @@ static void biased_gyro_does_not_drift_heading(void) {
     cs_params_t p;
     cs_params_default(&p);
     double with = heading_after_drive(&p);
-    p.gyro_bias_sigma_radps = 0.0;
+    p.calib_enabled = 0;
     double without = heading_after_drive(&p);
-    CS_CHECK(fabs(with) < 0.005);   /* < 0.3 deg after 30 s */
-    CS_CHECK(fabs(without) > 0.02); /* the bias alone: ~0.9 x 0.00175 rad/s x 28 s = 0.044 rad */
+    /* 5 s of standstill learn the bias to sigma 0.005 / sqrt(500) = 2.2e-4 rad/s; over 25 s at a
+     * constant speed nothing tells the bias from a rear-wheel radius mismatch, so that is what is
+     * left: 3 sigma = 0.017 rad. Uncalibrated: 0.00175 rad/s x 25 s = 0.044 rad. */
+    CS_CHECK(fabs(with) < 0.017);
+    CS_CHECK(fabs(without) > 0.035);
 }
 
-/* Wheel slip grows with acceleration: so does the along-track sigma. */
+/* Wheel slip grows with acceleration: so does the along-track variance. */
 static void along_noise_grows_with_acceleration(void) {
     cs_params_t p;
     cs_params_default(&p);
     cs_motion_t m;
     cs_motion_arc(5.0, 0.0, 0.1, &m);
-    double sa0, sc0, sy0, sa1, sc1, sy1;
-    cs_motion_sigmas(&p, &m, &sa0, &sc0, &sy0);
+    double q0[3][3], q1[3][3];
+    cs_motion_covariance(&p, &m, 0.0, q0);
     m.accel_mps2 = 4.0;
-    cs_motion_sigmas(&p, &m, &sa1, &sc1, &sy1);
-    CS_CHECK_NEAR(sa1 - sa0, p.noise_along_per_mps2 * 4.0 * m.dist_m, 1e-15);
-    CS_CHECK_NEAR(sc1, sc0, 0.0);
-    CS_CHECK_NEAR(sy1, sy0, 0.0);
+    cs_motion_covariance(&p, &m, 0.0, q1);
+    CS_CHECK_NEAR(q1[0][0] - q0[0][0], p.noise_along_slip_m2_per_m_mps2 * 4.0 * m.dist_m, 1e-15);
+    CS_CHECK_NEAR(q1[1][1], q0[1][1], 0.0);
+    CS_CHECK_NEAR(q1[2][2], q0[2][2], 0.0);
 }
 
 CS_TEST_MAIN(CS_CASE(straight_line), CS_CASE(quarter_circle), CS_CASE(composition_equals_one_arc),
              CS_CASE(tiny_rate_is_continuous), CS_CASE(wheel_speeds_to_speed),
-             CS_CASE(noise_grows_with_distance_and_turning), CS_CASE(gyro_bias_converges),
+             CS_CASE(noise_grows_with_distance_time_and_turning), CS_CASE(noise_does_not_depend_on_the_step),
              CS_CASE(biased_gyro_does_not_drift_heading), CS_CASE(along_noise_grows_with_acceleration))

@@ -13,12 +13,12 @@ static cs_params_t params(void) {
     return p;
 }
 
-static cs_odom_entry_t e(cs_time_us_t t, double v, double steer) {
+static cs_odom_entry_t e(cs_time_us_t t, double v, double yaw_rate_radps) {
     cs_odom_entry_t x;
     memset(&x, 0, sizeof x);
     x.stamp_us = t;
     x.speed_mps = v;
-    x.steer_rad = steer;
+    x.yaw_rate_radps = yaw_rate_radps;
     return x;
 }
 
@@ -29,16 +29,16 @@ static void interpolates_speed_linearly(void) {
     bool folded;
     /* Speed ramps 0 -> 10 m/s over 1 s: distance to t is 5 t^2. */
     cs_odom_entry_t a = e(0, 0.0, 0.0), b = e(1000000, 10.0, 0.0);
-    CS_CHECK_EQ_INT(cs_sync_push(&s, &p, &a, &folded), CS_OK);
-    CS_CHECK_EQ_INT(cs_sync_push(&s, &p, &b, &folded), CS_OK);
+    CS_CHECK_EQ_INT(cs_sync_push(&s, &a, &folded), CS_OK);
+    CS_CHECK_EQ_INT(cs_sync_push(&s, &b, &folded), CS_OK);
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 500000), CS_OK);
     cs_motion_t m;
     bool extra;
-    cs_sync_advance(&s, &p, 500000, &m, &extra);
+    cs_sync_advance(&s, 500000, &m, &extra);
     CS_CHECK(!extra);
     /* One midpoint piece of a linear ramp is exact: 0.5 s at the 2.5 m/s midpoint speed. */
     CS_CHECK_NEAR(m.dx_m, 1.25, 1e-12);
-    cs_sync_advance(&s, &p, 1000000, &m, &extra);
+    cs_sync_advance(&s, 1000000, &m, &extra);
     CS_CHECK_NEAR(m.dx_m, 3.75, 1e-12);
 }
 
@@ -48,11 +48,11 @@ static void extrapolates_from_newest(void) {
     cs_sync_init(&s);
     bool folded, extra;
     cs_odom_entry_t a = e(0, 4.0, 0.0), b = e(100000, 4.0, 0.0);
-    (void)cs_sync_push(&s, &p, &a, &folded);
-    (void)cs_sync_push(&s, &p, &b, &folded);
+    (void)cs_sync_push(&s, &a, &folded);
+    (void)cs_sync_push(&s, &b, &folded);
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 150000), CS_OK);
     cs_motion_t m;
-    cs_sync_advance(&s, &p, 150000, &m, &extra);
+    cs_sync_advance(&s, 150000, &m, &extra);
     CS_CHECK(extra);
     CS_CHECK_NEAR(m.dx_m, 0.6, 1e-12);
 }
@@ -64,15 +64,15 @@ static void rejects(void) {
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 10), CS_E_NO_ODOM);
     bool folded, extra;
     cs_odom_entry_t a = e(1000, 1.0, 0.0), b = e(2000, 1.0, 0.0), old = e(1500, 1.0, 0.0);
-    (void)cs_sync_push(&s, &p, &a, &folded);
-    (void)cs_sync_push(&s, &p, &b, &folded);
-    CS_CHECK_EQ_INT(cs_sync_push(&s, &p, &old, &folded), CS_E_STALE);
-    CS_CHECK_EQ_INT(cs_sync_push(&s, &p, &b, &folded), CS_E_STALE); /* equal stamp */
+    (void)cs_sync_push(&s, &a, &folded);
+    (void)cs_sync_push(&s, &b, &folded);
+    CS_CHECK_EQ_INT(cs_sync_push(&s, &old, &folded), CS_E_STALE);
+    CS_CHECK_EQ_INT(cs_sync_push(&s, &b, &folded), CS_E_STALE); /* equal stamp */
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 500), CS_E_STALE); /* before the first odometry */
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 2000 + p.sync_max_extrapolation_us + 1), CS_E_FUTURE);
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 2000 + p.sync_max_extrapolation_us), CS_OK);
     cs_motion_t m;
-    cs_sync_advance(&s, &p, 1800, &m, &extra);
+    cs_sync_advance(&s, 1800, &m, &extra);
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 1800), CS_E_STALE); /* same frame again */
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 1700), CS_E_STALE);
 }
@@ -87,7 +87,7 @@ static void full_ring_folds_without_losing_distance(void) {
     uint32_t n = 3 * CS_ODOM_RING_LEN;
     for (uint32_t i = 0; i < n; i++) {
         cs_odom_entry_t x = e((cs_time_us_t)i * 10000, 2.0, 0.0);
-        CS_CHECK_EQ_INT(cs_sync_push(&s, &p, &x, &folded), CS_OK);
+        CS_CHECK_EQ_INT(cs_sync_push(&s, &x, &folded), CS_OK);
         folds += folded;
     }
     CS_CHECK_EQ_INT(folds, n - CS_ODOM_RING_LEN);
@@ -96,7 +96,7 @@ static void full_ring_folds_without_losing_distance(void) {
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 50000), CS_E_STALE);
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, t_end), CS_OK);
     cs_motion_t m;
-    cs_sync_advance(&s, &p, t_end, &m, &extra);
+    cs_sync_advance(&s, t_end, &m, &extra);
     CS_CHECK_NEAR(m.dx_m, 2.0 * (double)t_end * 1e-6, 1e-9);
 }
 

@@ -24,19 +24,31 @@ typedef struct {
     double odom_max_speed_mps;       /* a wheel faster than this is rejected as absurd */
     double odom_max_steer_rad;       /* a road-wheel angle beyond this is rejected */
 
-    /* --- motion noise: sigmas that grow with distance travelled and with turning --- */
-    double noise_along_per_m;        /* sigma along track per metre driven (m/m) */
-    double noise_along_per_mps2;     /* more sigma along track per metre, per m/s^2 of acceleration (slip) */
-    double noise_cross_per_m;        /* sigma across track per metre driven (m/m) */
-    double noise_yaw_per_m;          /* sigma heading per metre driven (rad/m) */
-    double noise_yaw_per_rad;        /* sigma heading per radian turned (rad/rad) */
-    double noise_floor_m;            /* sigma added to each position axis every prediction (m) */
-    double noise_floor_rad;          /* sigma added to heading every prediction (rad) */
-    double steer_sigma_rad;          /* steering measurement sigma, weights kinematic yaw rate */
-    double yaw_rate_sigma_radps;     /* gyro sigma, weights a measured yaw rate when present */
-    double gyro_bias_sigma_radps;    /* prior sigma of the gyro bias; 0 turns bias estimation off */
+    /* --- motion noise: variances that grow with distance, time and turning (random walks), so the
+     *     uncertainty after a stretch of road does not depend on how often frames arrive --- */
+    double noise_along_m2_per_m;     /* along-track variance per metre driven (m^2/m) */
+    double noise_along_slip_m2_per_m_mps2; /* more along-track variance per metre, per m/s^2 of |acceleration| */
+    double noise_cross_m2_per_m;     /* across-track variance per metre driven (m^2/m) */
+    double noise_yaw_rad2_per_m;     /* heading variance per metre driven (rad^2/m) */
+    double noise_yaw_rad2_per_s;     /* heading variance per second: what the calibration has not learnt yet */
+    double noise_yaw_rad2_per_rad;   /* heading variance per radian turned (yaw-rate scale errors) */
+
+    /* --- odometry sensors --- */
+    double steer_sigma_rad;          /* steering measurement sigma (noise, not offset) */
+    double yaw_rate_sigma_radps;     /* gyro white-noise sigma per sample */
+    double wheel_speed_sigma_mps;    /* one wheel's speed sigma per sample (noise and quantisation) */
+    double kin_model_sigma_rel;      /* relative error of the kinematic yaw rate beyond the understeer model */
+
+    /* --- odometry self-calibration (src/cs_calib.h): prior sigmas of each learnt error --- */
+    uint32_t calib_enabled;          /* 1: learn the errors below online; 0: trust the nominal car */
+    double gyro_bias_sigma_radps;    /* prior sigma of the gyro bias */
     double gyro_bias_walk_radps;     /* random walk of the gyro bias per sqrt(second) (rad/s/sqrt(s)) */
-    double gyro_bias_max_lat_accel_mps2; /* the bias is learnt only below this lateral acceleration */
+    double wheel_diff_scale_sigma;   /* prior sigma of the rear-wheel yaw scale (track width, radii) */
+    double wheel_diff_offset_sigma_radpm; /* prior sigma of the rear-wheel yaw per m/s (left/right radius mismatch) */
+    double steer_offset_sigma_rad;   /* prior sigma of the steering sensor's offset */
+    double understeer_sigma_radpmps2; /* prior sigma of the understeer gradient (rad per m/s^2 of lateral acceleration) */
+    double calib_min_speed_mps;      /* moving slower than this (but not standing) teaches nothing */
+    double calib_max_lat_accel_mps2; /* the steering model is learnt from only below this lateral acceleration */
 
     /* --- sensor sync --- */
     int64_t sync_max_extrapolation_us; /* frame stamp may lead the newest odometry by at most this */

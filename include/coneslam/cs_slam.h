@@ -61,6 +61,10 @@ const cs_counters_t *cs_slam_counters(const cs_slam_t *slam);
 /* FastSLAM: effective particle count after the last frame; EKF: 1. */
 double cs_slam_neff(const cs_slam_t *slam);
 
+/* The odometry calibration learnt so far (gyro bias, rear-wheel yaw scale and offset, steering offset,
+ * understeer gradient) with 1-sigma uncertainties. */
+CS_NODISCARD cs_status_t cs_slam_calibration(const cs_slam_t *slam, cs_calibration_t *out);
+
 #ifdef __cplusplus
 }
 #endif

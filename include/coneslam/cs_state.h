@@ -33,27 +33,42 @@ typedef struct {
     double dyaw_rad;
     double dist_m;    /* path length driven (absolute) */
     double turn_rad;  /* heading change accumulated (absolute) */
+    double dt_s;      /* time it took */
     double accel_mps2; /* mean longitudinal acceleration over the motion (absolute): wheel slip grows with it */
 } cs_motion_t;
 
+/* One odometry sample as the motion model integrates it: the rear-axle speed and the yaw rate that
+ * the calibration (cs_calib_t) made of the wheels, the steering and the gyro. */
 typedef struct {
     cs_time_us_t stamp_us;
     double speed_mps;
-    double steer_rad;
-    double yaw_rate_radps;      /* gyro rate, bias-corrected by cs_gyro_bias_t when it is estimated */
-    bool has_yaw_rate;
-    double yaw_bias_var_radps2; /* variance of the bias correction: adds to the gyro's own */
+    double yaw_rate_radps;
+    double yaw_var_radps2;
 } cs_odom_entry_t;
 
-/* Online gyro bias: a scalar Kalman filter (random-walk bias) fed with gyro minus the kinematic yaw
- * rate, which is unbiased while the tyres roll (light cornering) and exact at standstill. */
+/* Odometry self-calibration (src/cs_calib.h): a Kalman filter over five systematic errors. */
+#define CS_CALIB_N 5
+enum {
+    CS_CAL_GYRO_BIAS = 0,    /* rad/s: gyro = r + b */
+    CS_CAL_DIFF_SCALE = 1,   /* 1: rear-wheel yaw = r (1 + s) + v o */
+    CS_CAL_DIFF_OFFSET = 2,  /* rad/m: o above (a left/right rolling-radius mismatch) */
+    CS_CAL_STEER_OFFSET = 3, /* rad: measured road-wheel angle = true + d0 */
+    CS_CAL_UNDERSTEER = 4    /* rad/(m/s^2): r = v tan(delta) / (L + k v^2) */
+};
+
 typedef struct {
-    double bias_radps;
-    double var_radps2;
+    double x[CS_CALIB_N];
+    double P[CS_CALIB_N][CS_CALIB_N];
     cs_time_us_t last_us;
     bool have_last;
-    uint32_t n_updates;
-} cs_gyro_bias_t;
+    /* The yaw rate of the samples before this one, low-passed: the regressor of the rate-dependent
+     * states. Taking the current sample's own rate would correlate the regressor with the
+     * measurement's noise (errors in variables) and drag those states toward -1. */
+    double rate_lp_radps;
+    uint32_t n_standstill;   /* samples learnt from at standstill */
+    uint32_t n_moving;       /* samples learnt from while moving */
+    uint32_t n_rejected;     /* innovations too large to be calibration (glitches) */
+} cs_calib_t;
 
 typedef struct {
     cs_odom_entry_t ring[CS_ODOM_RING_LEN];
@@ -220,7 +235,7 @@ typedef struct {
     cs_params_t params;
     cs_counters_t counters;
     cs_sync_t sync;
-    cs_gyro_bias_t gyro_bias;
+    cs_calib_t calib;
     cs_rng_t rng;
     cs_pose_estimate_t estimate;
     uint32_t change_cursor;

@@ -141,4 +141,16 @@ typedef struct {
     uint64_t odom_ring_folded;        /* ring full: oldest sample folded into the pending motion */
 } cs_counters_t;
 
+/* What the odometry self-calibration has learnt (src/cs_calib.h), each with its 1-sigma. */
+typedef struct {
+    double gyro_bias_radps, gyro_bias_sigma_radps;                 /* gyro = yaw rate + this */
+    double wheel_diff_scale, wheel_diff_scale_sigma;               /* rear-wheel yaw = rate (1 + this) + ... */
+    double wheel_diff_offset_radpm, wheel_diff_offset_sigma_radpm; /* ... + speed * this */
+    double steer_offset_rad, steer_offset_sigma_rad;               /* measured steering = true + this */
+    double understeer_radpmps2, understeer_sigma_radpmps2;         /* rate = v tan(delta) / (L + this v^2) */
+    uint32_t n_standstill;                                         /* samples learnt from standing */
+    uint32_t n_moving;                                             /* samples learnt from moving */
+    uint32_t n_rejected;                                           /* glitches not learnt from */
+} cs_calibration_t;
+
 #endif
