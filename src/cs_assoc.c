@@ -263,6 +263,9 @@ bool cs_lm_missed(const cs_params_t *p, cs_lm_t *lm) {
     if (lm->misses < UINT8_MAX) {
         lm->misses++;
     }
+    if ((lm->flags & CS_LM_CONFIRMED) && lm->n_obs >= p->lm_keep_obs) {
+        return false; /* seen this often, it is a cone: missing it now means the pose drifted, or it hid */
+    }
     uint32_t limit = (lm->flags & CS_LM_CONFIRMED) ? p->lm_confirmed_max_misses : p->lm_tentative_max_misses;
     if (limit > UINT8_MAX) {
         limit = UINT8_MAX;

@@ -95,6 +95,23 @@ void cs_calib_yaw_rate(const cs_params_t *p, const cs_calib_t *c, const cs_calib
     *var_radps2 = vw * vk / (vw + vk);
 }
 
+double cs_calib_heading_var_rate(const cs_params_t *p, const cs_calib_t *c, const cs_calib_input_t *in) {
+    if (in->standstill) {
+        return 0.0;
+    }
+    double var;
+    if (in->has_gyro) {
+        var = c->P[CS_CAL_GYRO_BIAS][CS_CAL_GYRO_BIAS];
+    } else {
+        /* the nominal sources' errors: a steering offset and a rear-wheel mismatch at this speed */
+        cs_kin_t k = kinematic(p, c, in);
+        double vs = k.d_steer * p->steer_offset_sigma_rad;
+        double vo = in->speed_mps * p->wheel_diff_offset_sigma_radpm;
+        var = 0.5 * (vs * vs + vo * vo);
+    }
+    return var * p->calib_heading_corr_s;
+}
+
 static void drift(const cs_params_t *p, cs_calib_t *c, cs_time_us_t stamp_us) {
     if (c->have_last && stamp_us > c->last_us) {
         double dt_s = (double)(stamp_us - c->last_us) * 1e-6;
@@ -208,6 +225,15 @@ static bool kf_update(cs_calib_t *c, int m, const double nu[2], double h[2][CS_C
         }
     }
     return true;
+}
+
+double cs_calib_speed_mps(const cs_params_t *p, const cs_calib_t *c, const cs_calib_input_t *in) {
+    if (!p->speed_scale_from_wheel_yaw || !in->has_gyro) {
+        return in->speed_mps;
+    }
+    /* Rear-wheel yaw reads r R_nominal / R_true = r (1 + s) when the track width is right, so the
+     * speed the nominal radius gives is the true one times (1 + s). */
+    return in->speed_mps / (1.0 + c->x[CS_CAL_DIFF_SCALE]);
 }
 
 /* Moving with a gyro: (gyro - rear-wheel yaw) and (gyro - kinematic yaw) share the gyro's noise. */

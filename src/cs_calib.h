@@ -36,6 +36,13 @@ void cs_calib_init(const cs_params_t *p, cs_calib_t *c);
  * variance. */
 void cs_calib_yaw_rate(const cs_params_t *p, const cs_calib_t *c, const cs_calib_input_t *in, double *rate_radps,
                        double *var_radps2);
+/* Heading variance per second that what the calibration has not learnt yet adds (rad^2/s): its
+ * yaw-rate uncertainty, as a random walk with a correlation time of calib_heading_corr_s. Large before
+ * the bias is learnt (no standstill), small after. */
+double cs_calib_heading_var_rate(const cs_params_t *p, const cs_calib_t *c, const cs_calib_input_t *in);
+/* The rear-axle speed corrected for the rolling radius (from the rear-wheel yaw scale, learnt against
+ * the gyro; see speed_scale_from_wheel_yaw). */
+double cs_calib_speed_mps(const cs_params_t *p, const cs_calib_t *c, const cs_calib_input_t *in);
 /* Learn from this sample (after cs_calib_yaw_rate used the earlier estimate). */
 void cs_calib_update(const cs_params_t *p, cs_calib_t *c, const cs_calib_input_t *in);
 

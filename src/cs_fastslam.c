@@ -293,21 +293,6 @@ static double refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_
     return -0.5 * d2 - LOG_2PI - 0.5 * cs_log(det);
 }
 
-/* Log-likelihood charged for an observation that neither matched nor founded: that of its best pair
- * (at least the new-landmark threshold's), never better than founding a landmark. */
-static double unmatched_log_weight(const cs_params_t *p, const cs_assoc_scratch_t *sc, uint32_t n_pairs, uint32_t k) {
-    double best = p->new_landmark_log_weight;
-    for (uint32_t i = 0; i < n_pairs; i++) {
-        const cs_assoc_pair_t *pr = &sc->pairs[i];
-        if (pr->obs != k || !(pr->det > 0.0)) {
-            continue;
-        }
-        double lw = -0.5 * pr->d2 - LOG_2PI - 0.5 * cs_log(pr->det);
-        return lw < best ? lw : best; /* pairs are sorted: the first is the best */
-    }
-    return best;
-}
-
 static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_t *mo, const cs_obs_t *obs,
                             uint32_t n_obs) {
     cs_fastslam_t *fs = &slam->u.fs;
@@ -390,10 +375,8 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
     cs_assoc_solve(p, obs, sc->pairs, n_pairs, n_obs, sc->min_d2, sc->assign, sc->fate);
 
     /* The proposal refined by each matched observation in turn, and the importance weight from the
-     * same sequence. An observation left unmatched near a landmark (ambiguous, or between the gate
-     * and the new-landmark threshold) still costs the particle its nearest candidate's likelihood:
-     * otherwise a particle that drifts until its detections fall outside every gate would score
-     * better than one that explains them. */
+     * same sequence. (Charging an unmatched detection its nearest candidate's likelihood was tried:
+     * on randomised cars it made the pose worse, 1.2 -> 5.8 m RMSE on one run.) */
     double log_w = 0.0;
     double mu[3] = {pred.x_m, pred.y_m, pred.yaw_rad};
     double sig[3][3];
@@ -406,8 +389,6 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
             if (lm != NULL) {
                 log_w += refine_proposal(p, &obs[k], lm, mu, sig);
             }
-        } else {
-            log_w += unmatched_log_weight(p, sc, n_pairs, k);
         }
     }
     cs_pose_t x = sample_pose(&slam->rng, mu, sig);

@@ -11,6 +11,7 @@ void cs_motion_identity(cs_motion_t *m) {
     m->dist_m = 0.0;
     m->turn_rad = 0.0;
     m->dt_s = 0.0;
+    m->yaw_var_rad2 = 0.0;
     m->accel_mps2 = 0.0;
 }
 
@@ -23,6 +24,7 @@ void cs_motion_compose(cs_motion_t *acc, const cs_motion_t *seg) {
     acc->dist_m += seg->dist_m;
     acc->turn_rad += seg->turn_rad;
     acc->dt_s += seg->dt_s;
+    acc->yaw_var_rad2 += seg->yaw_var_rad2;
 }
 
 void cs_motion_arc(double speed_mps, double yaw_rate_radps, double dt_s, cs_motion_t *out) {
@@ -43,6 +45,7 @@ void cs_motion_arc(double speed_mps, double yaw_rate_radps, double dt_s, cs_moti
     out->dist_m = fabs(dist);
     out->turn_rad = fabs(dyaw);
     out->dt_s = dt_s;
+    out->yaw_var_rad2 = 0.0;
     out->accel_mps2 = 0.0;
 }
 
@@ -70,7 +73,8 @@ void cs_motion_covariance(const cs_params_t *p, const cs_motion_t *m, double yaw
     double d = m->dist_m;
     double va = (p->noise_along_m2_per_m + p->noise_along_slip_m2_per_m_mps2 * m->accel_mps2) * d;
     double vc = p->noise_cross_m2_per_m * d;
-    double vy = p->noise_yaw_rad2_per_m * d + p->noise_yaw_rad2_per_s * m->dt_s + p->noise_yaw_rad2_per_rad * m->turn_rad;
+    double vy = p->noise_yaw_rad2_per_m * d + p->noise_yaw_rad2_per_s * m->dt_s + p->noise_yaw_rad2_per_rad * m->turn_rad +
+                m->yaw_var_rad2;
     /* A heading error that builds up over the motion moves its end sideways: integrating a random
      * walk in heading over the distance d adds vy d^2 / 3 across track, correlated vy d / 2 with
      * the heading. (Kept positive definite: det = vc vy + vy^2 d^2 / 12.) */

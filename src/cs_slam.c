@@ -126,9 +126,11 @@ cs_status_t cs_slam_add_odometry(cs_slam_t *slam, const cs_odom_sample_t *sample
     in.standstill = w[0] == 0.0 && w[1] == 0.0 && w[2] == 0.0 && w[3] == 0.0;
     cs_odom_entry_t e;
     e.stamp_us = sample->stamp_us;
-    e.speed_mps = in.speed_mps;
+    e.speed_mps = cs_calib_speed_mps(p, &slam->calib, &in);
     /* Correct with what was learnt from earlier samples, then learn from this one. */
-    cs_calib_yaw_rate(p, &slam->calib, &in, &e.yaw_rate_radps, &e.yaw_var_radps2);
+    double rate_var;
+    cs_calib_yaw_rate(p, &slam->calib, &in, &e.yaw_rate_radps, &rate_var);
+    e.yaw_var_rate_rad2ps = cs_calib_heading_var_rate(p, &slam->calib, &in);
     cs_calib_update(p, &slam->calib, &in);
     bool folded;
     cs_status_t st = cs_sync_push(&slam->sync, &e, &folded);

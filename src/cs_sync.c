@@ -20,7 +20,7 @@ void cs_sync_init(cs_sync_t *sync) {
 
 /* Speed and yaw rate at time t: linear between the samples that straddle t, the first before the
  * history, the newest after it. */
-static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *rate) {
+static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *rate, double *var_rate) {
     const cs_odom_entry_t *first = entry(s, 0);
     const cs_odom_entry_t *last = entry(s, s->count - 1);
     const cs_odom_entry_t *a = first, *b = first;
@@ -38,11 +38,13 @@ static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *r
     if (a == b) {
         *v = a->speed_mps;
         *rate = a->yaw_rate_radps;
+        *var_rate = a->yaw_var_rate_rad2ps;
         return;
     }
     double f = (double)(t - a->stamp_us) / (double)(b->stamp_us - a->stamp_us);
     *v = a->speed_mps + f * (b->speed_mps - a->speed_mps);
     *rate = a->yaw_rate_radps + f * (b->yaw_rate_radps - a->yaw_rate_radps);
+    *var_rate = b->yaw_var_rate_rad2ps;
 }
 
 /* One piece [t0, t1] with the controls at its midpoint: for controls linear in time the midpoint
@@ -51,11 +53,12 @@ static void integrate_piece(const cs_sync_t *s, cs_time_us_t t0, cs_time_us_t t1
     if (t1 <= t0) {
         return;
     }
-    double v, rate;
+    double v, rate, var_rate;
     cs_time_us_t mid = t0 + (t1 - t0) / 2;
-    controls_at(s, mid, &v, &rate);
+    controls_at(s, mid, &v, &rate, &var_rate);
     cs_motion_t seg;
     cs_motion_arc(v, rate, (double)(t1 - t0) * 1e-6, &seg);
+    seg.yaw_var_rad2 = var_rate * seg.dt_s;
     cs_motion_compose(acc, &seg);
 }
 
@@ -118,10 +121,10 @@ cs_status_t cs_sync_check_frame(const cs_sync_t *sync, const cs_params_t *p, cs_
 void cs_sync_advance(cs_sync_t *sync, cs_time_us_t t_us, cs_motion_t *out, bool *extrapolated) {
     /* The mean acceleration since the last frame, from the speeds at both ends (per-sample
      * differences of quantised wheel speeds would be mostly noise). */
-    double v0, v1, rate;
+    double v0, v1, rate, var_rate;
     cs_time_us_t from_us = sync->have_frame ? sync->last_frame_us : sync->base_us;
-    controls_at(sync, from_us, &v0, &rate);
-    controls_at(sync, t_us, &v1, &rate);
+    controls_at(sync, from_us, &v0, &rate, &var_rate);
+    controls_at(sync, t_us, &v1, &rate, &var_rate);
     *out = sync->pending;
     integrate(sync, t_us, out);
     out->accel_mps2 = t_us > from_us ? fabs(v1 - v0) / ((double)(t_us - from_us) * 1e-6) : 0.0;

@@ -47,6 +47,8 @@ typedef struct {
     double wheel_diff_offset_sigma_radpm; /* prior sigma of the rear-wheel yaw per m/s (left/right radius mismatch) */
     double steer_offset_sigma_rad;   /* prior sigma of the steering sensor's offset */
     double understeer_sigma_radpmps2; /* prior sigma of the understeer gradient (rad per m/s^2 of lateral acceleration) */
+    double calib_heading_corr_s;     /* heading noise per second += this x the yaw-rate calibration's variance */
+    uint32_t speed_scale_from_wheel_yaw; /* 1: correct the speed by the rear-wheel yaw scale (radius error) */
     double calib_min_speed_mps;      /* moving slower than this (but not standing) teaches nothing */
     double calib_max_lat_accel_mps2; /* the steering model is learnt from only below this lateral acceleration */
 
@@ -73,6 +75,7 @@ typedef struct {
     uint32_t lm_confirm_obs;         /* observations after which a tentative landmark is confirmed */
     uint32_t lm_tentative_max_misses;/* a tentative landmark missed this often while visible is removed */
     uint32_t lm_confirmed_max_misses;/* a confirmed one missed this often in a row while visible is removed */
+    uint32_t lm_keep_obs;            /* a confirmed landmark seen this often is never removed for misses */
     double lm_visible_margin;        /* visibility uses this fraction of max range and of the FOV */
 
     /* --- FastSLAM 2.0 --- */

@@ -34,6 +34,7 @@ typedef struct {
     double dist_m;    /* path length driven (absolute) */
     double turn_rad;  /* heading change accumulated (absolute) */
     double dt_s;      /* time it took */
+    double yaw_var_rad2; /* heading variance from the calibration's own uncertainty over the motion */
     double accel_mps2; /* mean longitudinal acceleration over the motion (absolute): wheel slip grows with it */
 } cs_motion_t;
 
@@ -43,7 +44,7 @@ typedef struct {
     cs_time_us_t stamp_us;
     double speed_mps;
     double yaw_rate_radps;
-    double yaw_var_radps2;
+    double yaw_var_rate_rad2ps; /* heading variance per second that the yaw rate's calibration adds */
 } cs_odom_entry_t;
 
 /* Odometry self-calibration (src/cs_calib.h): a Kalman filter over five systematic errors. */
