@@ -18,6 +18,7 @@ cs_scene_library(cs_scene coneslam_core)
 
 cs_add_test(test_math)
 cs_add_test(test_motion)
+cs_add_test(test_calib)
 cs_add_test(test_sync)
 cs_add_test(test_assoc)
 cs_add_test(test_resample)
