@@ -1,11 +1,22 @@
 """Recorded runs (design.md §4): write a simulated run directory, and read one back on the harness side.
 
     python -m harness.record --track tracks/X.csv --seed N --out runs/X_sN [--perception-hz 15 ...]
+    python -m harness.record --track tracks/X.csv --seed N --out runs/X_sN --randomise
 
 Files: can.log (candump -L, python-can's CanutilsLogWriter; each line ends with python-can's " R"
 receive flag), cones.jsonl (one frame a line, in delivery order, `t` = capture stamp), truth.csv,
-track.csv (EUFS), meta.json. Nothing time- or machine-dependent is written, so the same track, config
-and seed give byte-identical files.
+track.csv (EUFS), meta.json, and cones_truth.jsonl: the simulator's ground-truth association, one line
+per cones.jsonl line in the same order, `{"t": <the same t>, "truth": [i0, i1, ...]}` with the index
+into track.csv's cones of each detection in that frame's "cones" order, -1 for a false positive (for
+an oracle evaluator; the node never reads it: read it with `load_cones_truth`). Nothing time- or
+machine-dependent is written, so the same track, config and seed give byte-identical files.
+
+--randomise draws the car's physical errors from the seed (harness/car_errors.py: steering offset,
+wheel radii, understeer, slip, gyro bias and walk, standstill, perception rate/FOV/range/latency;
+explicit --perception-hz/--fov-deg/--range-max-m/--latency-s still win). meta.json's "vehicle" keeps
+the NOMINAL geometry (the node's replay reads it over its config); the true values are only under
+"calibration" (every run has one: for a plain run it is the config's own figures), with
+"randomised": true/false.
 """
 
 from __future__ import annotations
@@ -27,16 +38,18 @@ import numpy as np
 from . import __version__
 from . import track as track_module
 from .can_codec import (CanCodec, DynamicsSample, SteerSample, WheelSpeedsSample, stamp_s_to_us)
-from .sim import SimConfig, SimResult, Truth, simulate
+from .car_errors import calibration_record
+from .sim import SimConfig, SimResult, Truth, randomised_config, simulate
 from .track import Track, load_eufs_csv, save_eufs_csv
 
 CAN_LOG = "can.log"
 CONES_JSONL = "cones.jsonl"
+CONES_TRUTH_JSONL = "cones_truth.jsonl"
 TRUTH_CSV = "truth.csv"
 TRACK_CSV = "track.csv"
 META_JSON = "meta.json"
 FORMAT_VERSION = 1
-RUN_FILES = (CAN_LOG, CONES_JSONL, TRUTH_CSV, TRACK_CSV, META_JSON)
+RUN_FILES = (CAN_LOG, CONES_JSONL, TRUTH_CSV, TRACK_CSV, META_JSON, CONES_TRUTH_JSONL)
 
 
 class RunError(ValueError):
@@ -105,10 +118,25 @@ def build_meta(result: SimResult, track_source: str | None = None) -> dict[str, 
         },
         "cones": {"frames": len(result.cone_frames), "frame": "base_footprint"},
         "noise": _jsonable(cfg.sensors),
-        "config": _jsonable(cfg),
+        "config": {k: v for k, v in _jsonable(cfg).items() if k != "car_errors"},  # true values: calibration
         "stats": _jsonable(result.stats),
+        "randomised": result.car_errors is not None,
+        "calibration": build_calibration(result),
     }
     return meta
+
+
+def build_calibration(result: SimResult) -> dict[str, Any]:
+    """meta.json's "calibration": the car's true values (car_errors.calibration_record), plus the gyro
+    bias at the last sample when it random-walked. "noise" and "config" stay the nominal configuration."""
+    true_car = result.true_car
+    if true_car is None:
+        return {}
+    cal = calibration_record(true_car, result.config.vehicle.wheel_radius_m)
+    yaw = result.yaw_rate
+    if yaw is not None and len(yaw.bias_radps):
+        cal["gyro_bias_end_radps"] = float(yaw.bias_radps[-1])
+    return _jsonable(cal)
 
 
 def write_can_log(frames: Sequence[can.Message], path: Path, channel: str = "vcan0") -> None:
@@ -131,6 +159,16 @@ def write_cones_jsonl(result: SimResult, path: Path, rx_stamps: bool = True) -> 
             f.write(f'{{"t": {frame.stamp_us / 1e6:.6f}{rx}, "cones": [{cones}]}}\n')
 
 
+def write_cones_truth_jsonl(result: SimResult, path: Path) -> None:
+    """cones_truth.jsonl: per cone frame (cones.jsonl's order and `t`), each detection's index into the
+    track's cones in the frame's detection order, -1 for a false positive. A separate file, so
+    cones.jsonl stays what the node parses and what a real car's recorder writes."""
+    with path.open("w", newline="\n") as f:
+        for frame in result.cone_frames:
+            indices = ", ".join(str(int(i)) for i in frame.truth_index)
+            f.write(f'{{"t": {frame.stamp_us / 1e6:.6f}, "truth": [{indices}]}}\n')
+
+
 def write_truth_csv(truth: Truth, path: Path) -> None:
     with path.open("w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
@@ -149,6 +187,7 @@ def write_run(result: SimResult, out_dir: str | Path, track_source: str | None =
     out.mkdir(parents=True, exist_ok=True)
     write_can_log(result.can_frames, out / CAN_LOG, result.config.can_channel)
     write_cones_jsonl(result, out / CONES_JSONL, rx_stamps)
+    write_cones_truth_jsonl(result, out / CONES_TRUTH_JSONL)
     write_truth_csv(result.truth, out / TRUTH_CSV)
     save_eufs_csv(result.track, out / TRACK_CSV)
     meta = build_meta(result, track_source)
@@ -168,6 +207,14 @@ class LoadedConeFrame:
 
 
 @dataclass
+class ConeTruthFrame:
+    """One line of cones_truth.jsonl: the frame's capture stamp and each detection's track-cone index."""
+
+    stamp_us: int
+    truth_index: np.ndarray  # (K,) int64 into the track's cones, -1 for a false positive
+
+
+@dataclass
 class RecordedRun:
     """A run directory as the harness sees it: SI samples decoded from can.log with the DBCs."""
 
@@ -184,6 +231,7 @@ class RecordedRun:
     truth: Truth | None
     track: Track | None
     unknown_can_frames: int = 0
+    cones_truth: list[ConeTruthFrame] | None = None  # cones_truth.jsonl when the run has one (simulated)
 
     @property
     def vehicle(self) -> dict[str, Any]:
@@ -208,6 +256,26 @@ def load_cones_jsonl(path: Path) -> list[LoadedConeFrame]:
             if not math.isfinite(t) or not np.all(np.isfinite(xy)):
                 raise RunError(f"{path}:{lineno}: non-finite value")
             frames.append(LoadedConeFrame(stamp_s_to_us(t), xy, tags, rx))
+    return frames
+
+
+def load_cones_truth(path: str | Path) -> list[ConeTruthFrame]:
+    """Read cones_truth.jsonl (one ConeTruthFrame a line, in cones.jsonl's order)."""
+    path = Path(path)
+    frames: list[ConeTruthFrame] = []
+    with path.open() as f:
+        for lineno, line in enumerate(f, start=1):
+            if not line.strip():
+                continue
+            try:
+                obj = json.loads(line)
+                t = float(obj["t"])
+                truth = np.array([int(i) for i in obj["truth"]], dtype=np.int64)
+            except (ValueError, KeyError, TypeError) as e:
+                raise RunError(f"{path}:{lineno}: bad cone truth line: {e!r}") from None
+            if not math.isfinite(t):
+                raise RunError(f"{path}:{lineno}: non-finite value")
+            frames.append(ConeTruthFrame(stamp_s_to_us(t), truth))
     return frames
 
 
@@ -246,12 +314,13 @@ def load_run(run_dir: str | Path, codec: CanCodec | None = None) -> RecordedRun:
     frames = load_cones_jsonl(cones_path) if cones_path.exists() else []
     truth = load_truth_csv(run / TRUTH_CSV) if (run / TRUTH_CSV).exists() else None
     trk = load_eufs_csv(run / TRACK_CSV) if (run / TRACK_CSV).exists() else None
+    cones_truth = load_cones_truth(run / CONES_TRUTH_JSONL) if (run / CONES_TRUTH_JSONL).exists() else None
     return RecordedRun(path=run, meta=meta, can_messages=messages,
                        wheel_t_us=np.asarray(wheel_t, dtype=np.int64),
                        wheel_radps=np.asarray(wheel_v, dtype=float).reshape(-1, 4),
                        steer_t_us=np.asarray(steer_t, dtype=np.int64), steer_rad=np.asarray(steer_v, dtype=float),
                        yaw_t_us=np.asarray(yaw_t, dtype=np.int64), yaw_rate_radps=np.asarray(yaw_v, dtype=float),
-                       cone_frames=frames, truth=truth, track=trk, unknown_can_frames=unknown)
+                       cone_frames=frames, truth=truth, track=trk, unknown_can_frames=unknown, cones_truth=cones_truth)
 
 
 # --- CLI -------------------------------------------------------------------------------------------------
@@ -290,7 +359,24 @@ def build_config(args: argparse.Namespace) -> SimConfig:
         cfg.sensors.yaw_rate.enabled = False
     if args.start_time_s is not None:
         cfg.start_time_s = args.start_time_s
-    return cfg
+    return randomise_config(cfg, args) if getattr(args, "randomise", False) else cfg
+
+
+def randomise_config(cfg: SimConfig, args: argparse.Namespace) -> SimConfig:
+    """--randomise: draw the car for the seed (sim.randomised_config); perception figures given
+    explicitly on the command line replace the drawn ones, so a sweep over one of them stays possible."""
+    cfg = randomised_config(cfg.seed, cfg)
+    assert cfg.car_errors is not None
+    overrides: dict[str, float] = {}
+    if args.perception_hz is not None:
+        overrides["perception_rate_hz"] = args.perception_hz
+    if args.fov_deg is not None:
+        overrides["perception_fov_rad"] = math.radians(args.fov_deg)
+    if args.range_max_m is not None:
+        overrides["perception_range_max_m"] = args.range_max_m
+    if args.latency_s is not None:
+        overrides["perception_latency_s"] = args.latency_s
+    return dataclasses.replace(cfg, car_errors=dataclasses.replace(cfg.car_errors, **overrides))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -310,6 +396,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--latency-s", type=float, default=None)
     ap.add_argument("--no-yaw-rate", action="store_true", help="leave 0x501 out of can.log")
     ap.add_argument("--start-time-s", type=float, default=None)
+    ap.add_argument("--randomise", "--randomize", dest="randomise", action="store_true",
+                    help="draw the car's physical errors (steering offset, wheel radii, understeer, slip, gyro bias, "
+                         "standstill, perception rate/FOV/range/latency) from the seed; meta.json's calibration "
+                         "records them")
     ap.add_argument("--no-rx-stamps", dest="rx_stamps", action="store_false",
                     help="leave out each cone frame's delivery time t_rx (replay then consumes frames at capture time)")
     args = ap.parse_args(argv)

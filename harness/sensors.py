@@ -21,6 +21,10 @@ Defaults, and why:
   positives per frame, 5 % of tags `unknown` and 2 % swapped (blue↔yellow, orange↔big_orange), latency
   50 ms ± 5 ms (capture to delivery; frames stay in capture order, as one pipeline delivers them).
 - CAN receive-time jitter: half-normal, σ = 30 µs (kernel receive stamps trail the sender's schedule).
+
+The true yaw rate comes from the trajectory (the vehicle model's, understeer included), not from
+v tan δ / L; the wheel-speed model can be given each wheel's true rolling radius, the gyro a bias random
+walk: harness/car_errors.py uses both for its per-seed randomised cars.
 """
 
 from __future__ import annotations
@@ -66,8 +70,9 @@ class YawRateConfig:
     rate_hz: float = 100.0
     phase_s: float = 0.005
     noise_std_radps: float = math.radians(0.3)
-    bias_radps: float = math.radians(0.1)
+    bias_radps: float = math.radians(0.1)  # at the first sample
     accel_noise_std_mps2: float = 0.05
+    bias_walk_radps_per_sqrt_s: float = 0.0  # bias random walk (in-run instability); 0: a constant bias
 
 
 @dataclass
@@ -141,15 +146,25 @@ def rx_stamps_us(t_us: np.ndarray, jitter_std_s: float, rng: np.random.Generator
 # --- odometry ------------------------------------------------------------------------------------------
 
 
-def true_wheel_speeds_mps(v_mps: np.ndarray, steer_rad: np.ndarray, params: VehicleParams) -> np.ndarray:
+def true_yaw_rate_radps(st: dict[str, np.ndarray], params: VehicleParams) -> np.ndarray:
+    """The true yaw rate at interpolated trajectory samples: the trajectory's own record when it has
+    one (a simulated drive), else the vehicle model's v tan δ / (L + K v²) (a synthetic trajectory)."""
+    if "yaw_rate_radps" in st:
+        return st["yaw_rate_radps"]
+    return yaw_rate_from(st["v_mps"], st["steer_rad"], params.wheelbase_m, params.understeer_rad_per_mps2)
+
+
+def true_wheel_speeds_mps(v_mps: np.ndarray, steer_rad: np.ndarray, params: VehicleParams,
+                          yaw_rate_radps: np.ndarray | None = None) -> np.ndarray:
     """Ground speed of each wheel centre (N, 4: FL, FR, RL, RR) from the rigid-body kinematics.
 
-    With yaw rate ω = v tan δ / L about a point on the rear axle line, a point (x, y) in base_footprint
-    moves at (v − ω y, ω x): rear wheels at (0, ±T/2), front wheels at (L, ±T/2), each front wheel
-    steered onto its own radius (Ackermann).
+    With yaw rate ω about a point on the rear axle line (the given true one; None: the vehicle model's
+    v tan δ / (L + K v²)), a point (x, y) in base_footprint moves at (v − ω y, ω x): rear wheels at
+    (0, ±T/2), front wheels at (L, ±T/2), each front wheel steered onto its own radius (Ackermann).
     """
     v = np.asarray(v_mps, dtype=float)
-    omega = yaw_rate_from(v, steer_rad, params.wheelbase_m)
+    omega = (yaw_rate_from(v, steer_rad, params.wheelbase_m, params.understeer_rad_per_mps2)
+             if yaw_rate_radps is None else np.asarray(yaw_rate_radps, dtype=float))
     half_t = 0.5 * params.track_width_m
     v_left = v - omega * half_t
     v_right = v + omega * half_t
@@ -161,15 +176,21 @@ def true_wheel_speeds_mps(v_mps: np.ndarray, steer_rad: np.ndarray, params: Vehi
 class WheelSpeedSamples:
     t_us: np.ndarray  # measurement instants
     rx_us: np.ndarray  # CAN receive stamps
-    true_radps: np.ndarray  # (N, 4) FL, FR, RL, RR, no slip
+    true_radps: np.ndarray  # (N, 4) FL, FR, RL, RR, no slip: ground speed / the wheel's true radius
     measured_radps: np.ndarray  # (N, 4) with slip, noise, quantisation
 
 
 def simulate_wheel_speeds(traj: Trajectory, params: VehicleParams, cfg: WheelSpeedConfig,
-                          rng: np.random.Generator, rx_jitter_std_s: float = 0.0) -> WheelSpeedSamples:
+                          rng: np.random.Generator, rx_jitter_std_s: float = 0.0,
+                          true_radius_m: tuple[float, float, float, float] | None = None) -> WheelSpeedSamples:
+    """Wheel angular speeds as the tone rings measure them: ground speed over each wheel's TRUE rolling
+    radius (true_radius_m, FL FR RL RR; None: params.wheel_radius_m for all four), so a node converting
+    back with the nominal radius sees the radius error as a speed scale error."""
     t_us = sample_times_us(int(traj.t_us[0]), int(traj.t_us[-1]), cfg.rate_hz, cfg.phase_s)
     st = traj.interp(t_us)
-    true_radps = true_wheel_speeds_mps(st["v_mps"], st["steer_rad"], params) / params.wheel_radius_m
+    ground_mps = true_wheel_speeds_mps(st["v_mps"], st["steer_rad"], params, true_yaw_rate_radps(st, params))
+    radius_m = params.wheel_radius_m if true_radius_m is None else np.asarray(true_radius_m, dtype=float)
+    true_radps = ground_mps / radius_m
     accel = st["accel_mps2"]
     slip = np.clip(cfg.slip_per_mps2 * accel, -cfg.max_slip, cfg.max_slip)
     driven = np.array({"front": [1, 1, 0, 0], "rear": [0, 0, 1, 1], "both": [1, 1, 1, 1]}[params.driven_axles],
@@ -210,18 +231,39 @@ class YawRateSamples:
     measured_radps: np.ndarray
     accel_long_mps2: np.ndarray  # measured
     accel_lat_mps2: np.ndarray  # measured
+    bias_radps: np.ndarray  # the gyro's bias at each sample (constant unless it random-walks)
+
+
+def bias_walk_radps(t_us: np.ndarray, walk_radps_per_sqrt_s: float, rng: np.random.Generator) -> np.ndarray:
+    """A random walk starting at 0 at the first sample, σ walk·√Δt per step: a MEMS gyro's in-run bias
+    instability, which a single standstill calibration cannot remove. No draws when the walk is 0."""
+    n = len(t_us)
+    if walk_radps_per_sqrt_s <= 0.0 or n == 0:
+        return np.zeros(n)
+    dt_s = np.diff(np.asarray(t_us, dtype=np.int64)).astype(float) / 1e6
+    steps = rng.normal(0.0, 1.0, n - 1) * (walk_radps_per_sqrt_s * np.sqrt(dt_s))
+    return np.concatenate([[0.0], np.cumsum(steps)])
 
 
 def simulate_yaw_rate(traj: Trajectory, params: VehicleParams, cfg: YawRateConfig, rng: np.random.Generator,
                       rx_jitter_std_s: float = 0.0) -> YawRateSamples:
+    """The gyro (and 0x501's accelerations): the TRUE yaw rate (the trajectory's, understeer included)
+    plus the bias (its walk drawn after every other draw, so the noise stream does not move) plus noise."""
     t_us = sample_times_us(int(traj.t_us[0]), int(traj.t_us[-1]), cfg.rate_hz, cfg.phase_s)
     st = traj.interp(t_us)
-    true = yaw_rate_from(st["v_mps"], st["steer_rad"], params.wheelbase_m)
+    true = true_yaw_rate_radps(st, params)
     n = len(true)
-    measured = true + cfg.bias_radps + rng.normal(0.0, cfg.noise_std_radps, n)
+    noise = rng.normal(0.0, cfg.noise_std_radps, n)
     a_long = st["accel_mps2"] + rng.normal(0.0, cfg.accel_noise_std_mps2, n)
     a_lat = st["v_mps"] * true + rng.normal(0.0, cfg.accel_noise_std_mps2, n)
-    return YawRateSamples(t_us, rx_stamps_us(t_us, rx_jitter_std_s, rng), true, measured, a_long, a_lat)
+    rx_us = rx_stamps_us(t_us, rx_jitter_std_s, rng)
+    if cfg.bias_walk_radps_per_sqrt_s > 0.0:
+        bias = cfg.bias_radps + bias_walk_radps(t_us, cfg.bias_walk_radps_per_sqrt_s, rng)
+        measured = true + bias + noise
+    else:  # a constant bias, added exactly as before the walk existed
+        bias = np.full(n, cfg.bias_radps)
+        measured = true + cfg.bias_radps + noise
+    return YawRateSamples(t_us, rx_us, true, measured, a_long, a_lat, bias)
 
 
 # --- perception ----------------------------------------------------------------------------------------

@@ -16,6 +16,10 @@ Default parameters are ADS-DV-like (the FS-AI car, whose DBC the harness speaks)
   car with 2 × 195 Nm axle torque limits (DBC), leaving grip margin as the lateral figure does.
 - max speed 20 m/s: the vehicle's cap here (the DBC's wheel-speed range allows ≈ 33 m/s); the
   simulator adds its own, lower, configurable cap for test runs.
+- understeer gradient 0: the plain kinematic model. A non-zero K (rad of steer per m/s² of lateral
+  acceleration, the steady-state δ = L/R + K a_y) makes the true yaw rate r = v tan δ / (L + K v²), so a
+  yaw rate predicted from the steering angle and the wheelbase alone is too high (K > 0, understeer) or
+  too low (K < 0); harness/car_errors.py draws it per seed.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ class VehicleParams:
     max_long_decel_mps2: float = 6.0
     max_speed_mps: float = 20.0
     driven_axles: str = "both"  # "front", "rear" or "both": the ADS-DV has a motor on each axle
+    understeer_rad_per_mps2: float = 0.0  # K: r = v tan δ / (L + K v²); 0 kinematic, < 0 oversteer
 
     def __post_init__(self) -> None:
         if self.driven_axles not in ("front", "rear", "both"):
@@ -51,6 +56,19 @@ class VehicleParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name}: expected a positive finite value, got {value!r}")
+        if not math.isfinite(self.understeer_rad_per_mps2):
+            raise ValueError(f"understeer_rad_per_mps2: expected a finite value, got {self.understeer_rad_per_mps2!r}")
+
+
+def effective_wheelbase_m(params: VehicleParams, v_mps: float) -> float:
+    """L + K v², the wheelbase that turns the kinematic relation into the steady-state one with an
+    understeer gradient K (r = v tan δ / (L + K v²)). Oversteer (K < 0) would reach a critical speed
+    where it vanishes; it is kept at or above L / 2, so r stays finite and at most twice kinematic.
+    K = 0 gives L itself (no arithmetic: the plain model's bits)."""
+    k = params.understeer_rad_per_mps2
+    if k == 0.0:
+        return params.wheelbase_m
+    return max(params.wheelbase_m + k * v_mps * v_mps, 0.5 * params.wheelbase_m)
 
 
 @dataclass
@@ -70,7 +88,8 @@ def bicycle_step(state: BicycleState, params: VehicleParams, steer_cmd_rad: floa
 
     The steering follows its command at the rate limit and stays within ±max_steer; the speed stays in
     [0, max_speed]. Positions integrate with the midpoint rule (exact enough at 1 ms: the error on an arc is
-    O(v³ dt³ κ²), far below a micrometre per step).
+    O(v³ dt³ κ²), far below a micrometre per step). The yaw rate is v tan δ / (L + K v²) at the step's
+    mean speed (the kinematic v tan δ / L when the understeer gradient K is 0).
     """
     cmd = min(max(steer_cmd_rad, -params.max_steer_rad), params.max_steer_rad)
     max_delta = params.max_steer_rate_radps * dt_s
@@ -80,7 +99,7 @@ def bicycle_step(state: BicycleState, params: VehicleParams, steer_cmd_rad: floa
     v_new = min(max(state.v_mps + accel * dt_s, 0.0), params.max_speed_mps)
     applied_accel = (v_new - state.v_mps) / dt_s
     v_mid = 0.5 * (state.v_mps + v_new)
-    yaw_rate = v_mid * dm.tan(state.steer_rad) / params.wheelbase_m
+    yaw_rate = v_mid * dm.tan(state.steer_rad) / effective_wheelbase_m(params, v_mid)
     yaw_mid = state.yaw_rad + 0.5 * yaw_rate * dt_s
     state.x_m += v_mid * dm.cos(yaw_mid) * dt_s
     state.y_m += v_mid * dm.sin(yaw_mid) * dt_s
@@ -328,13 +347,16 @@ class PathFollower:
         fwd, left = c * dx + sn * dy, -sn * dx + c * dy
         dist2 = fwd * fwd + left * left
         curvature = 2.0 * left / dist2 if dist2 > 1e-9 else 0.0
-        steer = dm.arctan(curvature * self.params.wheelbase_m)
+        # steer for the car's real response (L + K v²: a driver learns the car's understeer), so the drive
+        # stays on the line and only the sensors see the difference
+        wheelbase_eff = effective_wheelbase_m(self.params, state.v_mps)
+        steer = dm.arctan(curvature * wheelbase_eff)
         steer = min(max(steer, -self.params.max_steer_rad), self.params.max_steer_rad)
         v_ref = float(np.interp(s_now, self.path.s_m, self.speed_mps))
         a_ff = float(self._accel_ff[min(self.index, len(self._accel_ff) - 1)])
         # the profile plans on the path's curvature; where the car must turn tighter than that (a corner
         # entered a little wide), also respect the lateral limit on the curvature actually commanded
-        kappa_cmd = abs(dm.tan(steer)) / self.params.wheelbase_m
+        kappa_cmd = abs(dm.tan(steer)) / wheelbase_eff
         v_lat = math.sqrt(self.params.max_lat_accel_mps2 / kappa_cmd) if kappa_cmd > 1e-9 else math.inf
         if v_lat < v_ref:
             v_ref, a_ff = v_lat, min(a_ff, 0.0)
@@ -362,14 +384,18 @@ class Trajectory:
     steer_cmd_rad: np.ndarray
     s_m: np.ndarray  # progress along the reference path
     cte_m: np.ndarray  # cross-track error at the last control step
+    yaw_rate_radps: np.ndarray | None = None  # true yaw rate at each instant (None: not recorded, e.g. a
+    # synthetic trajectory; the sensors then take the vehicle model's v tan δ / (L + K v²))
 
     def interp(self, t_us: np.ndarray) -> dict[str, np.ndarray]:
         """Linear interpolation of every field at the given times (clamped to the drive's span)."""
         t0 = self.t_us[0]
         tq = (np.asarray(t_us, dtype=np.int64) - t0).astype(float)
         tb = (self.t_us - t0).astype(float)
-        out = {name: np.interp(tq, tb, getattr(self, name))
-               for name in ("x_m", "y_m", "yaw_rad", "v_mps", "steer_rad", "steer_cmd_rad", "s_m")}
+        names = ["x_m", "y_m", "yaw_rad", "v_mps", "steer_rad", "steer_cmd_rad", "s_m"]
+        if self.yaw_rate_radps is not None:
+            names.append("yaw_rate_radps")
+        out = {name: np.interp(tq, tb, getattr(self, name)) for name in names}
         # acceleration is piecewise constant per step: take the step the query time falls in
         idx = np.clip(np.searchsorted(self.t_us, np.asarray(t_us, dtype=np.int64), side="left"), 0,
                       len(self.t_us) - 1)
@@ -377,8 +403,15 @@ class Trajectory:
         return out
 
 
-def yaw_rate_from(v_mps: np.ndarray, steer_rad: np.ndarray, wheelbase_m: float) -> np.ndarray:
-    return np.asarray(v_mps) * dm.tan(np.asarray(steer_rad)) / wheelbase_m
+def yaw_rate_from(v_mps: np.ndarray, steer_rad: np.ndarray, wheelbase_m: float,
+                  understeer_rad_per_mps2: float = 0.0) -> np.ndarray:
+    """Steady-state yaw rate (rad/s) r = v tan δ / (L + K v²), the denominator kept at or above L / 2
+    (as effective_wheelbase_m); K = 0 is the kinematic v tan δ / L, computed exactly as it always was."""
+    v = np.asarray(v_mps)
+    tan_steer = dm.tan(np.asarray(steer_rad))
+    if understeer_rad_per_mps2 == 0.0:
+        return v * tan_steer / wheelbase_m
+    return v * tan_steer / np.maximum(wheelbase_m + understeer_rad_per_mps2 * v * v, 0.5 * wheelbase_m)
 
 
 @dataclass
@@ -438,6 +471,8 @@ def drive(path: DrivePath, speed_mps: np.ndarray, params: VehicleParams, start: 
             break
     arr = np.asarray(rows, dtype=float)
     t_us = t0_us + dt_us * np.arange(len(rows), dtype=np.int64)
+    # the instantaneous true yaw rate at each row's speed and steer (what a perfect gyro reads there)
+    yaw_rate = yaw_rate_from(arr[:, 3], arr[:, 4], params.wheelbase_m, params.understeer_rad_per_mps2)
     return Trajectory(t_us=t_us, x_m=arr[:, 0], y_m=arr[:, 1], yaw_rad=arr[:, 2], v_mps=arr[:, 3],
                       steer_rad=arr[:, 4], accel_mps2=arr[:, 5], steer_cmd_rad=arr[:, 6], s_m=arr[:, 7],
-                      cte_m=arr[:, 8])
+                      cte_m=arr[:, 8], yaw_rate_radps=yaw_rate)

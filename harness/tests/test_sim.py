@@ -12,13 +12,15 @@ import math
 import numpy as np
 import pytest
 
+from harness import detmath as dm
+
 from harness.sensors import (RPM_RADPS, PerceptionConfig, SteerSensorConfig, WheelSpeedConfig, YawRateConfig,
                              perceive, quantise, sample_times_us, simulate_perception, simulate_steer,
                              simulate_wheel_speeds, simulate_yaw_rate, true_wheel_speeds_mps)
 from harness.sim import SimConfig, SimError, driving_line, simulate
 from harness.track import Track
-from harness.vehicle import (DrivePath, Trajectory, VehicleParams, make_drive_path, path_curvature,
-                             resample_polyline, speed_profile)
+from harness.vehicle import (BicycleState, DrivePath, Trajectory, VehicleParams, bicycle_step, make_drive_path,
+                             path_curvature, resample_polyline, speed_profile, yaw_rate_from)
 
 T0_US = 1_702_570_000_000_000
 
@@ -93,6 +95,36 @@ def test_controller_tracks_a_straight_and_stops_at_its_end() -> None:
     assert np.all(np.diff(tj.x_m) > -1e-9)  # never reverses
 
 
+def test_understeer_gradient_slows_the_yaw_rate() -> None:
+    k = math.radians(2.0) / 9.80665  # 2 deg/g
+    params = VehicleParams(understeer_rad_per_mps2=k)
+    steer, v = math.radians(8.0), 10.0
+    st = BicycleState(0.0, 0.0, 0.0, v_mps=v, steer_rad=steer)
+    bicycle_step(st, params, steer, 0.0, 0.001)
+    expected = v * math.tan(steer) / (params.wheelbase_m + k * v * v)  # r = v tan δ / (L + K v²)
+    assert st.yaw_rad / 0.001 == pytest.approx(expected, rel=1e-12)
+    assert yaw_rate_from(np.array([v]), np.array([steer]), params.wheelbase_m, k)[0] == pytest.approx(expected)
+    # strong oversteer: the denominator is held at L / 2 (twice the kinematic rate), never through zero
+    assert yaw_rate_from(np.array([30.0]), np.array([steer]), 1.5, -0.01)[0] == pytest.approx(
+        30.0 * math.tan(steer) / 0.75)
+    # K = 0 is the kinematic model, bit for bit
+    vs, steers = np.linspace(0.0, 15.0, 31), np.linspace(-0.3, 0.3, 31)
+    assert np.array_equal(yaw_rate_from(vs, steers, 1.53), vs * dm.tan(steers) / 1.53)
+
+
+def test_drive_records_the_true_yaw_rate() -> None:
+    k = math.radians(2.0) / 9.80665
+    res = simulate(circle_track(15.0), SimConfig(vehicle=VehicleParams(understeer_rad_per_mps2=k)))
+    tj = res.trajectory
+    assert tj.yaw_rate_radps is not None
+    assert np.allclose(tj.yaw_rate_radps, tj.v_mps * np.tan(tj.steer_rad) / (1.53 + k * tj.v_mps ** 2), atol=1e-12)
+    # the driver steers for the car's real response: on the circle at 10 m/s, r = v / R, with more steer
+    steady = tj.v_mps > 9.9
+    assert np.median(tj.yaw_rate_radps[steady]) == pytest.approx(tj.v_mps[steady].mean() / 15.0, rel=0.01)
+    assert np.median(np.tan(tj.steer_rad[steady])) == pytest.approx((1.53 + k * 100.0) / 15.0, rel=0.02)
+    assert np.allclose(res.yaw_rate.true_radps, np.interp(res.yaw_rate.t_us, tj.t_us, tj.yaw_rate_radps))
+
+
 def test_speed_profile_respects_acceleration_limits() -> None:
     params = VehicleParams()
     s = np.linspace(0, 200, 801)
@@ -161,6 +193,22 @@ def test_wheel_speed_kinematics_in_a_steady_turn() -> None:
                 omega * (r_rear - half_t), omega * (r_rear + half_t)]
     assert np.allclose(speeds, expected, rtol=1e-12)
     assert speeds[0] < speeds[1] and speeds[2] < speeds[3] and speeds[2] < speeds[0]  # inner/rear run slower
+
+
+def test_sensors_take_the_trajectory_yaw_rate() -> None:
+    p = VehicleParams()
+    traj = constant_trajectory(8.0, math.radians(5.0), duration_s=2.0)
+    kinematic = 8.0 * math.tan(math.radians(5.0)) / p.wheelbase_m
+    traj.yaw_rate_radps = np.full(len(traj.t_us), 0.7 * kinematic)  # an understeering car's
+    yr = simulate_yaw_rate(traj, p, YawRateConfig(), np.random.default_rng(1))
+    assert np.allclose(yr.true_radps, 0.7 * kinematic)
+    ws = simulate_wheel_speeds(traj, p, WheelSpeedConfig(), np.random.default_rng(1),
+                               true_radius_m=(0.25, 0.25, 0.26, 0.26))
+    rear_ground_mps = ws.true_radps[:, 2:] * 0.26
+    # the rear wheels' speed difference is the yaw rate times the track width
+    assert np.allclose(rear_ground_mps[:, 1] - rear_ground_mps[:, 0], 0.7 * kinematic * p.track_width_m)
+    assert np.allclose(ws.true_radps[:, 0] * 0.25, true_wheel_speeds_mps(
+        traj.v_mps[:1], traj.steer_rad[:1], p, np.array([0.7 * kinematic]))[0, 0])
 
 
 def test_wheel_speed_noise_matches_config() -> None:
