@@ -56,6 +56,14 @@ Metric definitions (r = ``radius_m``, 0.5 m by default as in the thesis's result
   matched minus first snapshot it is in the region). Without the file: reported as not available.
 - **Latency**: ``count, median, p99, max`` (microseconds) from the stats.json latency section, and its
   histogram or samples when present; all other numeric entries are kept as counters.
+- **Oracle** (``harness.oracle``; needs truth.csv and the run's cones.jsonl, uses cones_truth.jsonl when
+  present): the map true poses and true association make of the same detections, one maximum-likelihood
+  estimate per true cone seen at least ``oracle_min_obs`` times (the node's lm_confirm_obs), scored with
+  the metrics above; the physical limit of the map. Reported beside the node's map, with the ratios
+  node MSE / oracle MSE and node in-radius / oracle in-radius. Not available on real car logs (no truth).
+- **After the best rigid fit** (``harness.rigid_fit``): the map moved by the rotation and translation that
+  best lay it onto the true cones (ICP, shrinking gate), scored again; reported with the shift and the
+  rotation, beside the raw score, which stays the bar.
 """
 
 from __future__ import annotations
@@ -67,7 +75,7 @@ import math
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -81,7 +89,11 @@ from harness.thesis import (
     summary_discrepancies,
     thesis_result,
 )
+from harness.rigid_fit import fit_rigid
 from harness.track import CONE_TAGS, Track, TrackError, centre_line, load_eufs_csv
+
+if TYPE_CHECKING:  # harness.oracle builds on this module, so it is imported where it is used
+    from harness.oracle import OracleInputs, OracleMetrics
 
 UNKNOWN_TAG = "unknown"
 ESTIMATE_TAGS = CONE_TAGS + (UNKNOWN_TAG,)
@@ -465,11 +477,14 @@ class ConeEvaluation:
     inward_unit: np.ndarray  # (N_true, 2)
 
 
-def evaluate_cones(track: Track, est: ConeMap, radius_m: float, corridor_weight: float = 2.0) -> ConeEvaluation:
+def evaluate_cones(track: Track, est: ConeMap, radius_m: float, corridor_weight: float = 2.0,
+                   corridor: tuple[str | None, np.ndarray] | None = None) -> ConeEvaluation:
+    """The cone metrics of one map. ``corridor``: :func:`corridor_inward_unit` of the track when the caller
+    has it already (it takes a second on a 200-cone track, and the oracle and the rigid fit score more maps)."""
     if radius_m <= 0:
         raise ValueError(f"radius_m must be > 0, got {radius_m}")
     m = match_cones(track.cones_xy_m, track.tags, est.xy_m, est.tags, radius_m)
-    ref_kind, inward = corridor_inward_unit(track)
+    ref_kind, inward = corridor if corridor is not None else corridor_inward_unit(track)
     true_tags = np.asarray(track.tags, dtype=object)
     est_tags = np.asarray(est.tags, dtype=object)
 
@@ -722,6 +737,85 @@ def parse_stats(stats: dict[str, Any]) -> tuple[LatencyMetrics, dict[str, float]
     return latency, counters, other
 
 
+# ------------------------------------------------------------------------------ rigid fit, oracle
+
+
+@dataclass
+class RigidFitMetrics:
+    """The map after its best rigid transform onto the true cones (harness.rigid_fit), scored again.
+
+    Beside the raw score, never instead of it: a map that only needs a small shift or turn to score
+    well was consistent but displaced; one the fit does not help is inconsistent. The transform maps
+    the estimates onto the truth, so the map itself is off by its inverse.
+    """
+
+    fitted: bool
+    reason: str  # why not, when not fitted
+    rotation_deg: float = math.nan
+    translation_m: tuple[float, float] = (math.nan, math.nan)  # p' = R p + t, about the world origin
+    shift_m: tuple[float, float] = (math.nan, math.nan)  # how far the fit moves the paired estimates' centroid
+    shift_norm_m: float = math.nan
+    n_pairs: int = 0
+    rms_residual_m: float = math.nan
+    n_in_radius: int = 0  # the metrics of the transformed map, as ClassMetrics "all"
+    n_off_side: int = 0
+    n_missed: int = 0
+    mse_m2: float = math.nan
+    raw_n_in_radius: int = 0  # the same before the fit (= overall), for a self-contained record
+    raw_mse_m2: float = math.nan
+
+
+def evaluate_rigid_fit(track: Track, est: ConeMap, radius_m: float, corridor_weight: float,
+                       raw: ClassMetrics, corridor: tuple[str | None, np.ndarray] | None = None) -> RigidFitMetrics:
+    """Fit (uniform weights: a back end's own covariances are not always consistent) and rescore."""
+    fit = fit_rigid(est.xy_m, est.tags, track.cones_xy_m, track.tags)
+    if not fit.fitted:
+        return RigidFitMetrics(False, fit.reason, n_in_radius=raw.n_in_radius, n_off_side=raw.n_off_side,
+                               n_missed=raw.n_missed, mse_m2=raw.mse_m2, raw_n_in_radius=raw.n_in_radius,
+                               raw_mse_m2=raw.mse_m2)
+    tf = fit.transform
+    moved = ConeMap(est.ids, est.tags, tf.apply(est.xy_m), est.cov_m2, est.n_obs)
+    o = evaluate_cones(track, moved, radius_m, corridor_weight, corridor).overall
+    shift = tf.shift_at_m(np.asarray(fit.centroid_xy_m))
+    return RigidFitMetrics(
+        fitted=True, reason="", rotation_deg=math.degrees(tf.rotation_rad), translation_m=(tf.tx_m, tf.ty_m),
+        shift_m=(float(shift[0]), float(shift[1])), shift_norm_m=math.sqrt(float(shift @ shift)),
+        n_pairs=fit.n_pairs, rms_residual_m=fit.rms_residual_m, n_in_radius=o.n_in_radius,
+        n_off_side=o.n_off_side, n_missed=o.n_missed, mse_m2=o.mse_m2, raw_n_in_radius=raw.n_in_radius,
+        raw_mse_m2=raw.mse_m2)
+
+
+def evaluate_oracle_or_reason(track: Track, truth: PoseSeries | None, inputs: OracleInputs | None,
+                              reason: str, node: ClassMetrics, params: EvalParams,
+                              corridor: tuple[str | None, np.ndarray] | None = None) -> OracleMetrics:
+    """The oracle (harness.oracle) when the run has what it needs, else a record that says what is missing."""
+    from harness import oracle  # it builds on this module's loaders and metrics
+
+    if truth is None or len(truth) == 0:
+        return oracle.oracle_unavailable("no truth.csv (a real car log?): the oracle needs the true poses")
+    if inputs is None:
+        return oracle.oracle_unavailable(reason or "no detections given")
+    return oracle.evaluate_oracle(track, truth, inputs, node, params.radius_m, params.corridor_weight,
+                                  params.oracle_min_obs, corridor)
+
+
+def _oracle_notes(orc: OracleMetrics) -> list[str]:
+    if not orc.available:
+        return [f"oracle not available: {orc.reason}"]
+    out = [f"oracle: true poses and {orc.association} association on the same {orc.n_detections} detections, "
+           f"maximum-likelihood position per cone seen >= {orc.min_obs} times: the physical limit of the map"]
+    if orc.association != "cones_truth.jsonl":
+        from harness.oracle import NEAREST_GATE_CHI2, NEAREST_GATE_MAX_M
+
+        out.append(f"oracle: no cones_truth.jsonl for this track, so each detection went to the true cone "
+                   f"nearest in Mahalanobis distance (gate chi^2 {NEAREST_GATE_CHI2:g}, at most "
+                   f"{NEAREST_GATE_MAX_M:g} m); "
+                   f"false positives near a cone count as that cone")
+    if not orc.noise_source.endswith("meta.json"):
+        out.append(f"oracle: perception noise from {orc.noise_source}")
+    return out
+
+
 # -------------------------------------------------------------------------------------------- the run
 
 
@@ -733,6 +827,8 @@ class EvalParams:
     # its 15 m range, so a cone in the region has been in view for several frames before it counts.
     live_range_m: float = 10.0
     live_fov_deg: float = 110.0
+    # The oracle map keeps cones seen this often: the node's lm_confirm_obs (config/coneslam.ini).
+    oracle_min_obs: int = 3
 
 
 @dataclass
@@ -752,6 +848,8 @@ class RunMetrics:
     stats_other: dict[str, Any]
     thesis: ThesisResult | None
     notes: list[str]
+    oracle: OracleMetrics | None = None  # always set by evaluate(); available False says why not
+    rigid_fit: RigidFitMetrics | None = None
     # For the plots, not serialised:
     cones: ConeEvaluation | None = field(default=None, repr=False)
     pose_series: PoseErrorSeries | None = field(default=None, repr=False)
@@ -769,6 +867,7 @@ class RunMetrics:
             "overall": asdict(self.overall), "overall_except_orange": asdict(self.overall_except_orange),
             "pose": opt(self.pose), "live_map": asdict(self.live_map), "latency": asdict(self.latency),
             "counters": self.counters, "stats_other": self.stats_other, "thesis": opt(self.thesis),
+            "oracle": opt(self.oracle), "rigid_fit": opt(self.rigid_fit),
             "notes": self.notes,
         })
 
@@ -791,18 +890,39 @@ class RunMetrics:
             "latency_median_us": self.latency.median_us if self.latency.median_us is not None else nan,
             "latency_p99_us": self.latency.p99_us if self.latency.p99_us is not None else nan,
             "latency_max_us": self.latency.max_us if self.latency.max_us is not None else nan,
+            **self._oracle_fit_summary(),
+        }
+
+    def _oracle_fit_summary(self) -> dict[str, Any]:
+        """The oracle's and the rigid fit's flat figures (nan when not available)."""
+        nan = math.nan
+        orc = self.oracle if self.oracle is not None and self.oracle.available else None
+        fit = self.rigid_fit if self.rigid_fit is not None and self.rigid_fit.fitted else None
+        return {
+            "n_cones_oracle": orc.n_cones if orc else nan, "n_in_radius_oracle": orc.n_in_radius if orc else nan,
+            "mean_mse_m2_oracle": orc.mse_m2 if orc else nan,
+            "in_radius_ratio_node_oracle": orc.node_over_oracle_in_radius if orc else nan,
+            "mse_ratio_node_oracle": orc.node_over_oracle_mse if orc else nan,
+            "n_in_radius_fit": fit.n_in_radius if fit else nan, "mean_mse_m2_fit": fit.mse_m2 if fit else nan,
+            "fit_shift_m": fit.shift_norm_m if fit else nan, "fit_rotation_deg": fit.rotation_deg if fit else nan,
         }
 
 
 def evaluate(track: Track, est: ConeMap, poses: PoseSeries | None, truth: PoseSeries | None,
              stats: dict[str, Any] | None, timeline: list[MapSnapshot] | None = None,
              params: EvalParams | None = None, algorithm: str | None = None,
-             track_name: str | None = None) -> RunMetrics:
-    """All metrics of one run from loaded inputs (no files touched)."""
+             track_name: str | None = None, oracle_inputs: OracleInputs | None = None,
+             oracle_reason: str = "no detections (cones.jsonl) given") -> RunMetrics:
+    """All metrics of one run from loaded inputs (no files touched).
+
+    ``oracle_inputs`` (harness.oracle.load_oracle_inputs) with ``truth`` give the oracle map's figures;
+    without them the oracle is recorded as not available, with ``oracle_reason``.
+    """
     params = params or EvalParams()
     notes: list[str] = [f"matching: {MATCHING_METHOD}, radius {params.radius_m} m, tags must agree "
                         f"except 'unknown' estimates, which may match any class"]
-    cones = evaluate_cones(track, est, params.radius_m, params.corridor_weight)
+    corridor = corridor_inward_unit(track)  # once: the oracle's and the fitted maps are scored with it too
+    cones = evaluate_cones(track, est, params.radius_m, params.corridor_weight, corridor)
     if cones.corridor_reference is None:
         notes.append("corridor-weighted error: no driving line and no blue+yellow boundaries; plain squared error")
     pose = pose_series = None
@@ -825,11 +945,16 @@ def evaluate(track: Track, est: ConeMap, poses: PoseSeries | None, truth: PoseSe
         notes.append("thesis: " + KNOWN_TABLE_5_11_TYPOS[(name, algorithm)])
     if thesis is not None:
         notes.append("thesis: " + MEAN_MSE_WEIGHTING_NOTE)
+    orc = evaluate_oracle_or_reason(track, truth, oracle_inputs, oracle_reason, cones.overall, params, corridor)
+    notes += _oracle_notes(orc)
+    fit = evaluate_rigid_fit(track, est, params.radius_m, params.corridor_weight, cones.overall, corridor)
+    if not fit.fitted:
+        notes.append(f"rigid fit: not fitted ({fit.reason})")
     return RunMetrics(
         track=name, algorithm=algorithm, params=params, matching=MATCHING_METHOD,
         corridor_reference=cones.corridor_reference, classes=cones.classes, overall=cones.overall,
         overall_except_orange=cones.overall_except_orange, pose=pose, live_map=live, latency=latency,
-        counters=counters, stats_other=other, thesis=thesis, notes=notes,
+        counters=counters, stats_other=other, thesis=thesis, notes=notes, oracle=orc, rigid_fit=fit,
         cones=cones, pose_series=pose_series, live_series=live_series,
     )
 
@@ -935,10 +1060,53 @@ def summary_table(rm: RunMetrics) -> tuple[list[str], list[list[str]]]:
     return cols, rows
 
 
+ORACLE_ESTIMATOR_LABELS = {"maximum_likelihood": "max. likelihood", "information_weighted_mean": "inf.-weighted mean"}
+
+
+def oracle_table(rm: RunMetrics) -> tuple[list[str], list[list[str]]]:
+    """Map vs oracle: the node's map, the same after the best rigid fit, and the oracle's variants."""
+    cols = ["Map", "Estimator", "Cones", "In radius", "Off side", "MSE [m²]", "Noise-predicted MSE [m²]"]
+    o, n = rm.overall, rm.overall.n_true
+    rows = [[f"node ({rm.algorithm or '?'})", "", str(o.n_estimated), f"{o.n_in_radius} / {n}", str(o.n_off_side),
+             _fmt(o.mse_m2), ""]]
+    fit = rm.rigid_fit
+    if fit is not None and fit.fitted:
+        rows.append(["node after rigid fit", "", str(o.n_estimated), f"{fit.n_in_radius} / {n}",
+                     str(fit.n_off_side), _fmt(fit.mse_m2), ""])
+    orc = rm.oracle
+    for lv in (orc.levels if orc is not None and orc.available else []):
+        rows.append([f"oracle, seen >= {lv.min_obs}" + (" *" if lv.min_obs == orc.min_obs else ""),
+                     ORACLE_ESTIMATOR_LABELS.get(lv.estimator, lv.estimator), str(lv.n_cones),
+                     f"{lv.n_in_radius} / {n}", str(lv.n_off_side), _fmt(lv.mse_m2), _fmt(lv.predicted_mse_m2)])
+    return cols, rows
+
+
+def oracle_fit_lines(rm: RunMetrics) -> list[str]:
+    """One line for the node against the oracle, one for the rigid fit (each says when it is not there)."""
+    orc, fit = rm.oracle, rm.rigid_fit
+    out = []
+    if orc is None or not orc.available:
+        out.append(f"oracle: not available ({orc.reason if orc is not None else 'not computed'})")
+    else:
+        out.append(f"node / oracle (*; the oracle is the physical limit of the map: true poses, "
+                   f"{orc.association} association, same detections): in radius "
+                   f"{_fmt(orc.node_over_oracle_in_radius, 3)}, MSE {_fmt(orc.node_over_oracle_mse, 2)}")
+    if fit is None or not fit.fitted:
+        out.append(f"after best rigid fit: not fitted ({fit.reason if fit is not None else 'not computed'})")
+    else:
+        out.append(f"after best rigid fit: shift {_fmt(fit.shift_norm_m, 3)} m ({_fmt(fit.shift_m[0], 3)}, "
+                   f"{_fmt(fit.shift_m[1], 3)}), rotation {_fmt(fit.rotation_deg, 3)} deg, in radius "
+                   f"{fit.raw_n_in_radius}→{fit.n_in_radius}, MSE {_fmt(fit.raw_mse_m2)}→{_fmt(fit.mse_m2)} m² "
+                   f"({fit.n_pairs} pairs, rms residual {_fmt(fit.rms_residual_m, 3)} m; the raw score stays the bar)")
+    return out
+
+
 def report_text(rm: RunMetrics) -> str:
     parts = [f"== {rm.track} / {rm.algorithm or '?'}: per cone class (radius {rm.params.radius_m} m) ==",
              text_table(*class_table(rm)), "", "== beyond the thesis ==", text_table(*extra_table(rm)), "",
-             "== summary (thesis Table 5.11) ==", text_table(*summary_table(rm)), ""]
+             "== summary (thesis Table 5.11) ==", text_table(*summary_table(rm)), "",
+             "== map vs oracle ==", text_table(*oracle_table(rm))]
+    parts += oracle_fit_lines(rm) + [""]
     parts += _pose_live_latency_lines(rm)
     parts += [f"note: {n}" for n in rm.notes]
     return "\n".join(parts)
@@ -980,7 +1148,9 @@ def report_markdown(rm: RunMetrics, plot_files: list[str] | None = None) -> str:
              f"{rm.params.corridor_weight:g} (reference: {rm.corridor_reference or 'none'}).", "",
              "## Per cone class (like thesis Table 5.1)", "", markdown_table(*class_table(rm)), "",
              "## Beyond the thesis", "", markdown_table(*extra_table(rm)), "",
-             "## Summary (like thesis Table 5.11)", "", markdown_table(*summary_table(rm)), ""]
+             "## Summary (like thesis Table 5.11)", "", markdown_table(*summary_table(rm)), "",
+             "## Map vs oracle", "", markdown_table(*oracle_table(rm)), ""]
+    parts += [f"- {line}" for line in oracle_fit_lines(rm)] + [""]
     parts += [f"- {line}" for line in _pose_live_latency_lines(rm)]
     if rm.notes:
         parts += ["", "## Notes", ""] + [f"- {n}" for n in rm.notes]
@@ -1009,6 +1179,16 @@ def _track_name_from_meta(run_dir: Path, default: str) -> str:
     return default
 
 
+def _load_oracle_inputs(run_dir: Path, track: Track, own_track: bool) -> tuple[OracleInputs | None, str]:
+    """RUN_DIR's detections for the oracle; cones_truth.jsonl's indices only refer to RUN_DIR/track.csv."""
+    from harness import oracle  # it builds on this module's loaders and metrics
+
+    inputs, reason = oracle.load_oracle_inputs(run_dir, len(track))
+    if inputs is not None and not own_track:
+        inputs.association = None  # indices into another track: associate by distance instead
+    return inputs, reason
+
+
 def evaluate_run(run_dir: str | Path, out_dir: str | Path, track_path: str | Path | None = None,
                  params: EvalParams | None = None, algorithm: str | None = None,
                  write_plots: bool = True) -> RunMetrics:
@@ -1028,7 +1208,9 @@ def evaluate_run(run_dir: str | Path, out_dir: str | Path, track_path: str | Pat
     stats = load_stats_json(out_dir / "stats.json") if (out_dir / "stats.json").exists() else None
     tl_path = out_dir / "map_timeline.csv"
     timeline = load_map_timeline_csv(tl_path) if tl_path.exists() else None
-    rm = evaluate(track, est, poses, truth, stats, timeline, params, algorithm, track_name=name)
+    oracle_inputs, oracle_reason = _load_oracle_inputs(run_dir, track, own_track=track_path is None)
+    rm = evaluate(track, est, poses, truth, stats, timeline, params, algorithm, track_name=name,
+                  oracle_inputs=oracle_inputs, oracle_reason=oracle_reason)
     plot_files: list[str] = []
     if write_plots:
         from harness import plots  # matplotlib only when plotting
@@ -1049,10 +1231,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--corridor-weight", type=float, default=2.0, help="weight of error toward the corridor")
     ap.add_argument("--live-range", type=float, default=10.0, help="live-map region range in metres")
     ap.add_argument("--live-fov", type=float, default=110.0, help="live-map region field of view in degrees")
+    ap.add_argument("--oracle-min-obs", type=int, default=3,
+                    help="oracle map: cones seen at least this often (default 3, the node's lm_confirm_obs)")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     args = ap.parse_args(argv)
     params = EvalParams(radius_m=args.radius, corridor_weight=args.corridor_weight,
-                        live_range_m=args.live_range, live_fov_deg=args.live_fov)
+                        live_range_m=args.live_range, live_fov_deg=args.live_fov,
+                        oracle_min_obs=args.oracle_min_obs)
     try:
         rm = evaluate_run(args.run_dir, args.out_dir, args.track, params, args.algorithm, not args.no_plots)
     except (EvaluationError, OSError) as e:

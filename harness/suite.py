@@ -62,7 +62,17 @@ SUITE_METRICS: tuple[tuple[str, str, str], ...] = (
     ("latency_median_us", "Latency median [µs]", "max"),
     ("latency_p99_us", "Latency p99 [µs]", "max"),
     ("latency_max_us", "Latency max [µs]", "max"),
+    # The oracle map (harness.oracle: true poses and association, same detections) and the node's map after
+    # its best rigid fit (harness.rigid_fit); their own table in summary.md.
+    ("n_in_radius_oracle", "Oracle in radius", "min"),
+    ("mean_mse_m2_oracle", "Oracle MSE [m²]", "max"),
+    ("in_radius_ratio_node_oracle", "In radius node/oracle", "min"),
+    ("mse_ratio_node_oracle", "MSE node/oracle", "max"),
+    ("n_in_radius_fit", "In radius after rigid fit", "min"),
+    ("mean_mse_m2_fit", "MSE after rigid fit [m²]", "max"),
 )
+ORACLE_FIT_KEYS = ("n_in_radius_oracle", "mean_mse_m2_oracle", "in_radius_ratio_node_oracle", "mse_ratio_node_oracle",
+                   "n_in_radius_fit", "mean_mse_m2_fit")
 # Thesis Table 5.11 figures per summary key.
 THESIS_KEYS = {"n_detected": "n_detected", "n_in_radius": "n_in_radius", "n_off_side": "n_off_side",
                "mean_mse_m2": "mean_mse_m2"}
@@ -230,7 +240,7 @@ def _cell(v: Any, key: str) -> str:
         return f"{f:.0f}" if f.is_integer() else f"{f:.1f}"
     if key.endswith("_us"):
         return f"{f:.0f}"
-    if key.endswith("_deg") or key.endswith("coverage"):
+    if key.endswith("_deg") or key.endswith("coverage") or "_ratio_" in key:
         return f"{f:.3f}"
     return f"{f:.4f}"
 
@@ -264,12 +274,19 @@ def summary_markdown(groups: Sequence[dict[str, Any]], results: Sequence[JobResu
                          f"{s.n_off_side} | {s.mean_mse_m2:.4f} | |")
     lines += ["", "Thesis rows are Table 5.11 as printed (see `harness/thesis.py` for its known typos).", "",
               "## Beyond the thesis", ""]
-    extra = [(k, label) for k, label, _ in SUITE_METRICS
-             if k not in ("n_detected", "n_in_radius", "n_off_side", "mean_mse_m2", "n_off_side_except_orange")]
-    lines.append("| Test case | Algorithm | " + " | ".join(label for _, label in extra) + " |")
-    lines.append("|---|---|" + "---:|" * len(extra))
-    for g in groups:
-        lines.append(f"| {g['track']} | {g['algorithm']} | " + " | ".join(_mean_worst(g, k) for k, _ in extra) + " |")
+    extra = [(k, label) for k, label, _ in SUITE_METRICS if k not in ORACLE_FIT_KEYS
+             and k not in ("n_detected", "n_in_radius", "n_off_side", "mean_mse_m2", "n_off_side_except_orange")]
+    oracle_fit = [(k, label) for k, label, _ in SUITE_METRICS if k in ORACLE_FIT_KEYS]
+    for title, cols in ((None, extra), ("Map vs oracle, and after the best rigid fit", oracle_fit)):
+        if title:
+            lines += ["", f"## {title}", "", "The oracle (true poses and association on the same detections) is "
+                      "the physical limit of the map; the rigid fit shows a displaced-but-consistent map. Raw "
+                      "scores stay the bar.", ""]
+        lines.append("| Test case | Algorithm | " + " | ".join(label for _, label in cols) + " |")
+        lines.append("|---|---|" + "---:|" * len(cols))
+        for g in groups:
+            cells = " | ".join(_mean_worst(g, k) for k, _ in cols)
+            lines.append(f"| {g['track']} | {g['algorithm']} | {cells} |")
     failed = [r for r in results if not r.ok]
     if failed:
         lines += ["", "## Failed jobs", ""]

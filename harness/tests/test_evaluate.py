@@ -555,3 +555,89 @@ def test_parse_seeds() -> None:
     assert suite.parse_seeds("0-3") == [0, 1, 2, 3]
     assert suite.parse_seeds("1,5,9") == [1, 5, 9]
     assert suite.parse_seeds("3") == [0, 1, 2]
+
+
+# ------------------------------------------------------------------------------- oracle and rigid fit
+# harness/tests/test_oracle.py has the oracle's and the fit's own tests; these check the evaluator's use.
+
+
+def write_detections(run_dir: Path, tr: Track, with_truth: bool = True) -> None:
+    """Noiseless cones.jsonl (4 decimals, as harness.record writes) from write_run's truth (x = 5 t, yaw 0),
+    15 Hz, cones within 1-15 m and 55 deg of the heading; cones_truth.jsonl beside it; noise in meta.json."""
+    meta = json.loads((run_dir / "meta.json").read_text())
+    meta["noise"] = {"perception": {"sigma_range_m": 0.1, "sigma_bearing_rad": 0.1, "mount_x_m": 0.0}}
+    (run_dir / "meta.json").write_text(json.dumps(meta))
+    lines, truth_lines = [], []
+    for k in range(150):
+        t = k / 15.0
+        rel = tr.cones_xy_m - (5.0 * t, 0.0)
+        r = np.sqrt(np.sum(rel ** 2, axis=1))
+        vis = [i for i in range(len(tr)) if 1.0 <= r[i] <= 15.0 and rel[i, 0] >= r[i] * 0.5735]  # cos 55 deg
+        cones_txt = ", ".join(f'{{"x": {rel[i, 0]:.4f}, "y": {rel[i, 1]:.4f}, "tag": "{tr.tags[i]}"}}' for i in vis)
+        lines.append(f'{{"t": {1000.0 + t:.6f}, "cones": [{cones_txt}]}}')
+        truth_lines.append(json.dumps({"t": round(1000.0 + t, 6), "truth": vis}))
+    (run_dir / "cones.jsonl").write_text("\n".join(lines) + "\n")
+    if with_truth:
+        (run_dir / "cones_truth.jsonl").write_text("\n".join(truth_lines) + "\n")
+
+
+def test_rigid_fit_and_missing_oracle_in_the_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run_dir, out_dir, tr = write_run(tmp_path)  # the map: every cone 0.1 m too far in x, one missed, a phantom
+    assert ev.main([str(run_dir), str(out_dir), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    fit = json.loads((out_dir / "metrics.json").read_text())["rigid_fit"]
+    # The fit moves the map back by 0.1 m (the phantom, 1.5 m from any yellow cone, is outside the last gates);
+    # 4-decimal CSV positions: exact to rounding.
+    assert fit["fitted"] is True and fit["shift_m"] == pytest.approx([-0.1, 0.0], abs=1e-9)
+    assert fit["rotation_deg"] == pytest.approx(0.0, abs=1e-9) and fit["n_pairs"] == 26
+    assert (fit["raw_n_in_radius"], fit["n_in_radius"]) == (26, 26) and fit["mse_m2"] == pytest.approx(0.0, abs=1e-15)
+    assert "after best rigid fit: shift 0.100 m (-0.100, 0.000), rotation 0.000 deg, in radius 26→26" in out
+    assert "oracle: not available (no cones.jsonl" in out and "== map vs oracle ==" in out
+
+
+def test_oracle_in_the_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run_dir, out_dir, tr = write_run(tmp_path)
+    write_detections(run_dir, tr)
+    assert ev.main([str(run_dir), str(out_dir), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    metrics = json.loads((out_dir / "metrics.json").read_text())
+    orc = metrics["oracle"]
+    assert orc["available"] is True and orc["association"] == "cones_truth.jsonl"
+    assert orc["noise_source"].endswith("meta.json") and orc["min_obs"] == 3
+    # noiseless detections: the oracle puts every cone seen 3+ times where it is (4-decimal detections); the
+    # 4 cones at x = 0, beside the car's start, are never ahead of it
+    assert orc["n_in_radius"] == orc["n_cones"] == len(tr) - 4 and orc["mse_m2"] < 1e-8
+    assert metrics["summary"]["mse_ratio_node_oracle"] > 1e4
+    assert metrics["summary"]["in_radius_ratio_node_oracle"] == pytest.approx(26 / orc["n_in_radius"], abs=1e-15)
+    assert "oracle, seen >= 3 *" in out and "node / oracle" in out and "physical limit" in out
+    json.dumps(metrics, allow_nan=False)
+    (run_dir / "cones_truth.jsonl").unlink()
+    assert ev.main([str(run_dir), str(out_dir), "--no-plots"]) == 0
+    orc = json.loads((out_dir / "metrics.json").read_text())["oracle"]
+    assert orc["association"] == "nearest_true_cone" and orc["n_in_radius"] == orc["n_cones"]
+    assert "no cones_truth.jsonl" in capsys.readouterr().out
+
+
+def test_malformed_cones_truth_stops_the_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run_dir, out_dir, tr = write_run(tmp_path)
+    write_detections(run_dir, tr)
+    path = run_dir / "cones_truth.jsonl"
+    lines = path.read_text().splitlines()
+    obj = json.loads(lines[6])
+    obj["truth"][0] = "a"
+    lines[6] = json.dumps(obj)
+    path.write_text("\n".join(lines) + "\n")
+    assert ev.main([str(run_dir), str(out_dir), "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}:7: truth index 'a'" in err
+
+
+def test_suite_summary_has_the_oracle_table(tmp_path: Path) -> None:
+    results = [job_result("skidpad", "ekf", 0, n_true=76, n_in_radius=70, mean_mse_m2=0.02, n_in_radius_oracle=76,
+                          mean_mse_m2_oracle=0.002, in_radius_ratio_node_oracle=70 / 76, mse_ratio_node_oracle=10.0,
+                          n_in_radius_fit=74, mean_mse_m2_fit=0.01)]
+    groups = suite.write_summary(results, tmp_path, "/path/node", "ab12", plots=False)
+    assert groups[0]["n_in_radius_oracle_mean"] == 76 and groups[0]["mse_ratio_node_oracle_worst"] == 10.0
+    md = (tmp_path / "summary.md").read_text()
+    assert "## Map vs oracle, and after the best rigid fit" in md
+    assert "| skidpad | ekf | 76 / 76 | 0.0020 / 0.0020 | 0.921 / 0.921 | 10.000 / 10.000 | 74 / 74 |" in md
