@@ -723,6 +723,14 @@ cs_status_t cs_dds_publish_pose(cs_dds_t *d, const cs_pose_estimate_t *e, const 
             m->pose.covariance[k_idx[i] * 6 + k_idx[j]] = i == j ? e->cov[i][i] : 0.5 * (e->cov[i][j] + e->cov[j][i]);
         }
     }
+    /* A car standing at its start pose is exactly where the map says (its variance is 0), but
+     * consumers invert this matrix: floor the diagonal at (1 mm)^2 and (1 mrad)^2. */
+    for (int i = 0; i < 3; i++) {
+        double *v = &m->pose.covariance[k_idx[i] * 6 + k_idx[i]];
+        if (!(*v >= 1e-6)) {
+            *v = 1e-6;
+        }
+    }
     memset(&m->twist, 0, sizeof m->twist);
     if (twist != NULL) {
         m->twist.twist.linear.x = twist->speed_mps;

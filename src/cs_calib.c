@@ -99,16 +99,8 @@ double cs_calib_heading_var_rate(const cs_params_t *p, const cs_calib_t *c, cons
     if (in->standstill) {
         return 0.0;
     }
-    double var;
-    if (in->has_gyro) {
-        var = c->P[CS_CAL_GYRO_BIAS][CS_CAL_GYRO_BIAS];
-    } else {
-        /* the nominal sources' errors: a steering offset and a rear-wheel mismatch at this speed */
-        cs_kin_t k = kinematic(p, c, in);
-        double vs = k.d_steer * p->steer_offset_sigma_rad;
-        double vo = in->speed_mps * p->wheel_diff_offset_sigma_radpm;
-        var = 0.5 * (vs * vs + vo * vo);
-    }
+    /* Without a gyro nothing is learnt while moving, so nothing shrinks: the configured noise covers it. */
+    double var = in->has_gyro ? c->P[CS_CAL_GYRO_BIAS][CS_CAL_GYRO_BIAS] : 0.0;
     return var * p->calib_heading_corr_s;
 }
 
