@@ -4,6 +4,9 @@
     python -m harness record ...      (harness.record: simulate a track, write a run directory)
     python -m harness evaluate ...    (harness.evaluate: metrics and plots of one run)
     python -m harness suite ...       (harness.suite: tracks x seeds x algorithms in parallel)
+    python -m harness suite --robust  (harness.robust: untuned node on unseen tracks and randomised cars)
+    python -m harness robust ...      (the same)
+    python -m harness drift ...       (harness.drift: RPE and first-lap error of one run, --dr for dead reckoning)
     python -m harness trackgen ...    (harness.trackgen: a procedural FS-like track)
     python -m harness thesis-tracks   (harness.thesis_tracks: rewrite the thesis's five test tracks)
 """
@@ -73,6 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     if cmd == "suite":
         from harness import suite
         return suite.main(rest)
+    if cmd == "robust":
+        from harness import robust
+        return robust.main(rest)
+    if cmd == "drift":
+        from harness import drift
+        return drift.main(rest)
     if cmd == "trackgen":
         from harness import trackgen
         return trackgen.main(rest)

@@ -284,3 +284,110 @@ def _finite_or_nan(v: Any) -> float:
     except (TypeError, ValueError):
         return math.nan
     return f if math.isfinite(f) else math.nan
+
+
+# ----------------------------------------------------------------------------------- robustness suite
+
+ALGORITHM_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd")
+
+
+def plot_error_over_distance(curves: dict[str, list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]],
+                             path: str | Path, title: str = "") -> Path:
+    """Position error over true distance, one line per run: a row per algorithm, SLAM left, dead reckoning
+    right, shared log scale, so the SLAM's correction and DR's growth read side by side.
+
+    ``curves[algorithm]``: (label, slam_distance_m, slam_error_m, dr_distance_m, dr_error_m) per run."""
+    path = Path(path)
+    algorithms = list(curves)
+    fig, axes = plt.subplots(max(1, len(algorithms)), 2, figsize=(13, 3.4 * max(1, len(algorithms)) + 0.6),
+                             sharex=True, sharey=True, squeeze=False)
+    for ai, alg in enumerate(algorithms):
+        for col, name in ((0, "SLAM"), (1, "dead reckoning")):
+            ax = axes[ai, col]
+            for _label, sd, se, dd, de in curves[alg]:
+                d, e = (sd, se) if col == 0 else (dd, de)
+                if len(d):
+                    ax.plot(d, np.maximum(e, 1e-3), lw=0.7, alpha=0.6)
+            ax.set_yscale("log")
+            ax.set_title(f"{alg}: {name} ({len(curves[alg])} runs)", fontsize=9)
+            ax.grid(True, which="both", lw=0.3, alpha=0.5)
+            if col == 0:
+                ax.set_ylabel("position error [m]")
+    for ax in axes[-1]:
+        ax.set_xlabel("true distance driven [m]")
+    fig.suptitle(title or "pose error over distance, one line per run", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def plot_drift_before_after(groups: dict[str, dict[str, np.ndarray]], trans_bar_pct: float, yaw_bar_deg_per_100m: float,
+                            path: str | Path, title: str = "") -> Path:
+    """Box plots of dead-reckoning drift per segment, before vs after the calibration converged, per
+    algorithm, with the bar as a dashed line.
+
+    ``groups[algorithm]``: arrays ``trans_before``, ``trans_after`` (% of distance), ``yaw_before``,
+    ``yaw_after`` (deg/100 m), pooled over the runs' segments."""
+    path = Path(path)
+    algorithms = list(groups)
+    fig, axes = plt.subplots(1, 2, figsize=(max(8.0, 3.0 * len(algorithms) + 4), 4.2), squeeze=False)
+    for ax, (key, label, bar) in zip(axes[0], (("trans", "translation drift [% of distance]", trans_bar_pct),
+                                               ("yaw", "yaw drift [deg / 100 m]", yaw_bar_deg_per_100m))):
+        data, labels, colours = [], [], []
+        for ai, alg in enumerate(algorithms):
+            for phase in ("before", "after"):
+                v = np.asarray(groups[alg].get(f"{key}_{phase}", np.zeros(0)), dtype=float)
+                data.append(v if len(v) else np.array([np.nan]))
+                labels.append(f"{alg}\n{phase} ({len(v)})")
+                colours.append(ALGORITHM_COLOURS[ai % len(ALGORITHM_COLOURS)])
+        box = ax.boxplot(data, patch_artist=True, showfliers=True, whis=(0, 100),
+                         medianprops={"color": "black", "lw": 1.2})
+        for patch, c, lab in zip(box["boxes"], colours, labels):
+            patch.set_facecolor(c)
+            patch.set_alpha(0.35 if "before" in lab else 0.8)
+        ax.set_xticks(range(1, len(labels) + 1))
+        ax.set_xticklabels(labels, fontsize=7)
+        ax.axhline(bar, color="red", ls="--", lw=1.0, label=f"bar {bar:g}")
+        ax.set_ylabel(label)
+        ax.set_ylim(bottom=0.0)
+        ax.grid(True, axis="y", lw=0.3, alpha=0.5)
+        ax.legend(fontsize=8)
+    fig.suptitle(title or "dead-reckoning drift per segment (whiskers: min/max)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def plot_first_lap_scatter(points: dict[str, tuple[np.ndarray, np.ndarray]], bar_pct: float, bar_ratio: float,
+                           path: str | Path, title: str = "") -> Path:
+    """First-lap end error, SLAM against dead reckoning of the same run (% of the lap, log-log), with the
+    bar's two limits: below ``bar_pct`` and below ``bar_ratio`` times dead reckoning.
+
+    ``points[algorithm]``: (dr_error_pct, slam_error_pct) arrays, one entry per run."""
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(6.8, 5.6))
+    every = [v for dr, sl in points.values() for v in list(dr) + list(sl) if np.isfinite(v) and v > 0]
+    lo = max(1e-3, min(every) / 2.0) if every else 1e-2
+    hi = max(every) * 2.0 if every else 10.0
+    for ai, (alg, (dr, sl)) in enumerate(points.items()):
+        ax.scatter(np.maximum(dr, lo), np.maximum(sl, lo), s=22, color=ALGORITHM_COLOURS[ai % len(ALGORITHM_COLOURS)],
+                   label=f"{alg} ({len(dr)} runs)", alpha=0.8)
+    xs = np.array([lo, hi])
+    ax.plot(xs, xs, ":", color="grey", lw=1.0, label="SLAM = DR")
+    ax.plot(xs, bar_ratio * xs, "--", color="red", lw=1.0, label=f"SLAM = {bar_ratio:g} × DR")
+    ax.axhline(bar_pct, color="red", ls="-.", lw=1.0, label=f"{bar_pct:g} % of the lap")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(lo, hi)
+    ax.set_ylim(lo, hi)
+    ax.set_xlabel("dead reckoning: first-lap end error [% of lap]")
+    ax.set_ylabel("SLAM: first-lap end error [% of lap]")
+    ax.grid(True, which="both", lw=0.3, alpha=0.5)
+    ax.legend(fontsize=8)
+    ax.set_title(title or "first-lap end error: SLAM vs dead reckoning (bar: below both red lines)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path

@@ -2,6 +2,7 @@
 
     python -m harness.suite --tracks acceleration,skidpad --seeds 0-4 --algorithms fastslam2,ekf \
         [--node build/firmware/coneslam-node] [--out out/suite] [--workers N]
+    python -m harness.suite --robust [...]   (the robustness suite: harness/robust.py and its options)
 
 Two phases over a ProcessPoolExecutor (workers = os.cpu_count() unless told), each with a progress bar:
 1. simulate + record one run directory per (track, seed) — :func:`make_run`, the adapter onto
@@ -93,6 +94,7 @@ class RunJob:
     track_path: str
     seed: int
     run_dir: str
+    randomise: bool = False  # a randomised car (harness/car_errors.py) instead of the thesis's exact one
 
 
 @dataclass(frozen=True)
@@ -122,24 +124,25 @@ class JobResult:
     error: str = ""  # why not, when not ok
 
 
-def make_run(track_path: str | Path, seed: int, run_dir: str | Path) -> Path:
+def make_run(track_path: str | Path, seed: int, run_dir: str | Path, randomise: bool = False) -> Path:
     """Simulate ``track_path`` with ``seed`` and write the run directory (design.md §4) to ``run_dir``.
 
     The adapter onto the simulator: ``harness.record.load_track_file`` reads the track, ``harness.sim``
     drives it with ``SimConfig(seed=seed)`` and a ``numpy.random.default_rng(seed)``, and
     ``harness.record.write_run`` writes can.log, cones.jsonl, truth.csv, track.csv and meta.json.
+    ``randomise``: the seed also draws the car's physical errors (``SimConfig(randomise=True)``).
     """
     from harness import record, sim  # imported in the worker: python-can and cantools are not light
 
     track = record.load_track_file(Path(track_path))
-    result = sim.simulate(track, sim.SimConfig(seed=seed), np.random.default_rng(seed))
+    result = sim.simulate(track, sim.SimConfig(seed=seed, randomise=randomise), np.random.default_rng(seed))
     return record.write_run(result, run_dir, track_source=str(track_path))
 
 
 def run_simulation(job: RunJob) -> tuple[RunJob, str]:
     """Phase 1 worker: returns the job and an error text ('' when it went well)."""
     try:
-        make_run(job.track_path, job.seed, job.run_dir)
+        make_run(job.track_path, job.seed, job.run_dir, job.randomise)
         return job, ""
     except Exception:  # a worker reports, the suite goes on with the other runs
         return job, traceback.format_exc(limit=4)
@@ -385,14 +388,16 @@ def _drive(executor: Executor | None, fn: Callable[[Any], Any], jobs: Sequence[A
 def run_suite(tracks: Sequence[tuple[str, Path]], seeds: Sequence[int], algorithms: Sequence[str], node: str | Path,
               suite_dir: str | Path, workers: int | None = None, radius_m: float = 0.5, reuse_runs: bool = False,
               write_plots: bool = True, timeout_s: float = NODE_TIMEOUT_S,
-              simulate_fn: Callable[[RunJob], tuple[RunJob, str]] = run_simulation) -> list[JobResult]:
+              simulate_fn: Callable[[RunJob], tuple[RunJob, str]] = run_simulation,
+              randomise: bool = False) -> list[JobResult]:
     """Both phases, then the summary. workers None = os.cpu_count(); 0 = inline (no processes)."""
     node = Path(node)
     if not node.is_file() or not os.access(node, os.X_OK):
         raise SuiteError(f"node {node}: not an executable file; build it first (cmake --build build) or pass --node")
     suite_dir = Path(suite_dir)
     n_workers = (os.cpu_count() or 1) if workers is None else workers
-    run_jobs = [RunJob(t, str(p), s, str(suite_dir / "runs" / t / f"seed{s}")) for t, p in tracks for s in seeds]
+    run_jobs = [RunJob(t, str(p), s, str(suite_dir / "runs" / t / f"seed{s}"), randomise) for t, p in tracks
+                for s in seeds]
     executor: ProcessPoolExecutor | None = ProcessPoolExecutor(max_workers=n_workers) if n_workers > 0 else None
     try:
         todo = [j for j in run_jobs if not (reuse_runs and (Path(j.run_dir) / "meta.json").exists())]
@@ -413,6 +418,11 @@ def run_suite(tracks: Sequence[tuple[str, Path]], seeds: Sequence[int], algorith
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--robust" in argv:  # the robustness suite (harness/robust.py) has its own options
+        from harness import robust
+
+        return robust.main([a for a in argv if a != "--robust"])
     ap = argparse.ArgumentParser(prog="python -m harness.suite", description=__doc__.split("\n")[0])
     ap.add_argument("--tracks", default=",".join(DEFAULT_TRACKS),
                     help="comma-separated names (tracks/<name>.csv) or files")
@@ -425,13 +435,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--radius", type=float, default=0.5, help="match radius in metres")
     ap.add_argument("--reuse-runs", action="store_true", help="keep run dirs that already have meta.json")
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--randomise", action="store_true",
+                    help="each seed also draws a randomised car (steering offset, wheel radii, understeer, gyro bias, "
+                         "perception): the thesis's cases on a car the node was not tuned on")
     ap.add_argument("--timeout", type=float, default=NODE_TIMEOUT_S, help="per node run, seconds")
     args = ap.parse_args(argv)
     try:
         tracks = [resolve_track(t.strip(), args.tracks_dir) for t in args.tracks.split(",") if t.strip()]
         algorithms = [a.strip() for a in args.algorithms.split(",") if a.strip()]
         results = run_suite(tracks, parse_seeds(args.seeds), algorithms, args.node, args.out, args.workers,
-                            args.radius, args.reuse_runs, not args.no_plots, args.timeout)
+                            args.radius, args.reuse_runs, not args.no_plots, args.timeout,
+                            randomise=args.randomise)
     except SuiteError as e:
         print(f"suite: {e}", file=sys.stderr)
         return 2
