@@ -48,6 +48,7 @@ void cs_ekf_init(cs_slam_t *slam, cs_pose_t start) {
     }
     e->mark_counter = 0;
     e->n_visible = 0;
+    e->n_tent = 0;
     cs_grid_init(&e->grid, slam->params.grid_cell_m);
 }
 
@@ -142,8 +143,7 @@ static bool add_landmark(cs_slam_t *slam, const cs_obs_t *o, uint32_t mark) {
     cs_lm_found(p, &e->meta[index], m[0], m[1], cov, o->tag);
     e->hit_mark[index] = mark;
     cs_grid_insert(&e->grid, slot, m[0], m[1]);
-    slam->counters.landmarks_created++;
-    return true;
+    return true; /* counted as created when it was founded (tentative_found) */
 }
 
 /* Predicted observation of landmark index from the current state, with Jacobians and S. */
@@ -164,6 +164,148 @@ static bool observe(const cs_slam_t *slam, uint32_t index, const cs_obs_t *o, do
     nu[1] = cs_wrap_pi(o->bearing_rad - zb);
     cs_ekf_shim_innovation(e->P, CS_EKF_DIM, row, hx, hm, rr, s);
     return true;
+}
+
+/* ---- delayed initialisation: landmarks on probation, outside the joint state --------------------- */
+
+/* Mahalanobis^2 between a detection placed from the filter's pose (mean, cov) and a tentative
+ * landmark, plus the colour penalty. */
+static double tentative_d2(const cs_params_t *p, const cs_lm_t *t, double mx, double my, double cov[2][2],
+                           cs_tag_t tag) {
+    double s[2][2] = {{t->pxx_m2 + cov[0][0], t->pxy_m2 + cov[0][1]}, {t->pxy_m2 + cov[1][0], t->pyy_m2 + cov[1][1]}};
+    double nu[2] = {mx - t->mx_m, my - t->my_m};
+    double d2;
+    if (!cs_mahalanobis2(s, nu, &d2, NULL)) {
+        return HUGE_VAL;
+    }
+    return d2 + (cs_tag_compatible(tag, cs_lm_tag(t)) ? 0.0 : p->assoc_tag_mismatch_d2);
+}
+
+static void tentative_remove(cs_ekf_t *e, uint32_t j) {
+    e->n_tent--;
+    e->tent[j] = e->tent[e->n_tent];
+    e->tent_hit[j] = e->tent_hit[e->n_tent];
+}
+
+/* A tentative landmark seen lm_confirm_obs times enters the joint state, initialised from this
+ * observation at the current pose (so its correlations with the pose are right), with its history. */
+static void tentative_promote(cs_slam_t *slam, uint32_t j, const cs_obs_t *o, uint32_t mark) {
+    cs_ekf_t *e = &slam->u.ekf;
+    if (add_landmark(slam, o, mark)) {
+        /* The mean is the probation's fused estimate (several observations); the covariance and its
+         * correlations stay those of the latest observation alone: larger than the truth, so the
+         * landmark starts conservative rather than overconfident. */
+        uint32_t index = e->n_lm - 1, row = row_of(index);
+        e->x[row] = e->tent[j].mx_m;
+        e->x[row + 1] = e->tent[j].my_m;
+        cs_grid_move(&e->grid, e->slot_of[index], e->x[row], e->x[row + 1]);
+        cs_lm_t *m = &e->meta[index];
+        m->n_obs = e->tent[j].n_obs;
+        memcpy(m->votes, e->tent[j].votes, sizeof m->votes);
+        m->flags |= CS_LM_CONFIRMED;
+    }
+    tentative_remove(e, j);
+}
+
+/* A detection far from every landmark, joint or tentative, founds a tentative one (or, when one
+ * observation confirms, a joint one at once). A full buffer is counted as a capacity overflow. */
+static void tentative_found(cs_slam_t *slam, const cs_obs_t *o, const cs_pose_t *pose, uint32_t mark) {
+    cs_ekf_t *e = &slam->u.ekf;
+    const cs_params_t *p = &slam->params;
+    if (p->lm_confirm_obs <= 1) {
+        if (add_landmark(slam, o, mark)) {
+            slam->counters.landmarks_created++;
+        }
+        return;
+    }
+    if (e->n_tent >= CS_EKF_MAX_TENTATIVE) {
+        slam->counters.landmark_capacity_overflow++;
+        return;
+    }
+    double mx, my, cov[2][2];
+    cs_lm_from_obs(p, pose, o, &mx, &my, cov);
+    uint32_t j = e->n_tent++;
+    memset(&e->tent[j], 0, sizeof e->tent[j]);
+    cs_lm_found(p, &e->tent[j], mx, my, cov, o->tag);
+    e->tent_hit[j] = mark;
+    slam->counters.landmarks_created++;
+}
+
+/* Detections no joint landmark explains: each updates its nearest tentative landmark (one to one,
+ * best first), founds a new one when far from all, or is ignored in between. */
+static void tentative_observe(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_obs, uint32_t mark) {
+    cs_ekf_t *e = &slam->u.ekf;
+    const cs_params_t *p = &slam->params;
+    const cs_assoc_scratch_t *sc = &e->scratch;
+    cs_pose_t pose = pose_of(e);
+    uint32_t order[CS_MAX_CONES_PER_FRAME], best[CS_MAX_CONES_PER_FRAME], n = 0;
+    double best_d2[CS_MAX_CONES_PER_FRAME];
+    for (uint32_t k = 0; k < n_obs; k++) {
+        if (sc->fate[k] != CS_OBS_NEW) {
+            continue;
+        }
+        double mx, my, cov[2][2];
+        cs_lm_from_obs(p, &pose, &obs[k], &mx, &my, cov);
+        best[k] = CS_SLOT_NONE;
+        best_d2[k] = HUGE_VAL;
+        for (uint32_t j = 0; j < e->n_tent; j++) {
+            double d2 = tentative_d2(p, &e->tent[j], mx, my, cov, obs[k].tag);
+            if (d2 < best_d2[k]) {
+                best_d2[k] = d2;
+                best[k] = j;
+            }
+        }
+        /* insertion by best d2: the most certain matches claim their landmark first */
+        uint32_t i = n++;
+        while (i > 0 && best_d2[order[i - 1]] > best_d2[k]) {
+            order[i] = order[i - 1];
+            i--;
+        }
+        order[i] = k;
+    }
+    uint32_t n_old = e->n_tent;
+    uint32_t hit_by[CS_EKF_MAX_TENTATIVE];
+    for (uint32_t j = 0; j < n_old; j++) {
+        hit_by[j] = CS_SLOT_NONE;
+    }
+    for (uint32_t i = 0; i < n; i++) {
+        uint32_t k = order[i], j = best[k];
+        if (best_d2[k] < p->assoc_gate_chi2 && j < n_old && hit_by[j] == CS_SLOT_NONE) {
+            if (cs_lm_update(p, &pose, &obs[k], &e->tent[j])) {
+                cs_lm_hit(p, &e->tent[j], obs[k].tag);
+            } else {
+                slam->counters.numeric_failures++;
+            }
+            e->tent_hit[j] = mark;
+            hit_by[j] = k;
+            slam->counters.associations++;
+        } else if (best_d2[k] >= p->new_landmark_chi2) {
+            tentative_found(slam, &obs[k], &pose, mark);
+        } else {
+            slam->counters.ambiguous_ignored++;
+        }
+    }
+    /* Promote after matching (best[] indexes the old entries), from the highest index down: a removal
+     * moves the last entry, which is either a new one (one observation) or one already visited. */
+    for (uint32_t j = n_old; j-- > 0;) {
+        if (hit_by[j] != CS_SLOT_NONE && e->tent[j].n_obs >= p->lm_confirm_obs) {
+            tentative_promote(slam, j, &obs[hit_by[j]], mark);
+        }
+    }
+}
+
+/* Tentative landmarks that should have been seen and were not: lm_tentative_max_misses removes one. */
+static void tentative_misses(cs_slam_t *slam, const cs_vis_t *vis, uint32_t mark) {
+    cs_ekf_t *e = &slam->u.ekf;
+    for (uint32_t j = e->n_tent; j-- > 0;) {
+        if (e->tent_hit[j] == mark || !cs_vis_test(vis, e->tent[j].mx_m, e->tent[j].my_m)) {
+            continue;
+        }
+        if (cs_lm_missed(&slam->params, &e->tent[j])) {
+            tentative_remove(e, j);
+            slam->counters.landmarks_removed++;
+        }
+    }
 }
 
 void cs_ekf_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *obs, uint32_t n_obs) {
@@ -250,17 +392,17 @@ void cs_ekf_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *o
         slam->counters.associations++;
     }
     for (uint32_t k = 0; k < n_obs; k++) {
-        if (sc->fate[k] == CS_OBS_NEW) {
-            (void)add_landmark(slam, &obs[k], mark);
-        } else if (sc->fate[k] == CS_OBS_AMBIGUOUS) {
+        if (sc->fate[k] == CS_OBS_AMBIGUOUS) {
             slam->counters.ambiguous_ignored++;
         }
     }
+    tentative_observe(slam, obs, n_obs, mark);
 
     /* Life-cycle misses. Removal moves the last landmark into the freed rows, so look slots up. */
     pose = pose_of(e);
     cs_vis_t vis;
     cs_vis_init(p, &pose, &vis);
+    tentative_misses(slam, &vis, mark);
     for (uint32_t v = 0; v < e->n_visible; v++) {
         uint32_t index = e->index_of[e->visible[v]];
         if (index == CS_SLOT_NONE || e->hit_mark[index] == mark) {

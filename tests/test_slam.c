@@ -288,6 +288,39 @@ static void swapped_colour_makes_no_duplicate(cs_algorithm_t algo) {
     CS_CHECK_EQ_INT(lm.tag, CS_TAG_BLUE);
 }
 
+/* EKF delayed initialisation: a one-off detection (a false positive) never takes a row of the joint
+ * state and is dropped after its misses; a cone seen lm_confirm_obs times enters it, confirmed. */
+static void ekf_probation(void) {
+    cs_params_t p;
+    cs_params_default(&p);
+    cs_pose_t start = {0, 0, 0};
+    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, start, 5), CS_OK);
+    for (int i = 0; i < 12; i++) {
+        cs_odom_sample_t o = {0};
+        o.stamp_us = (cs_time_us_t)i * 66000;
+        CS_CHECK_EQ_INT(cs_slam_add_odometry(&g_slam, &o), CS_OK);
+        cs_cone_obs_t c[2] = {{6.0, 1.5, CS_TAG_BLUE}, {4.0, -1.0, CS_TAG_YELLOW}};
+        cs_frame_t f = {o.stamp_us, i == 0 ? 2u : 1u, c}; /* the yellow one only in the first frame */
+        CS_CHECK_EQ_INT(cs_slam_add_frame(&g_slam, &f), CS_OK);
+        if (i == (int)p.lm_confirm_obs - 2) {
+            CS_CHECK_EQ_INT(g_slam.u.ekf.n_lm, 0); /* both still on probation */
+            CS_CHECK_EQ_INT(g_slam.u.ekf.n_tent, 2);
+        }
+    }
+    CS_CHECK_EQ_INT(g_slam.u.ekf.n_lm, 1);
+    CS_CHECK_EQ_INT(g_slam.u.ekf.n_tent, 0);
+    CS_CHECK_EQ_INT(cs_slam_map_count(&g_slam), 1);
+    CS_CHECK_EQ_INT(cs_slam_counters(&g_slam)->landmarks_created, 2);
+    CS_CHECK_EQ_INT(cs_slam_counters(&g_slam)->landmarks_removed, 1);
+    cs_map_iter_t it = {0};
+    cs_landmark_t lm;
+    CS_CHECK(cs_slam_map_next(&g_slam, &it, &lm));
+    CS_CHECK_EQ_INT(lm.tag, CS_TAG_BLUE);
+    CS_CHECK(lm.n_obs == 12);
+    CS_CHECK_NEAR(lm.x_m, 6.0, 1e-6);
+    CS_CHECK_NEAR(lm.y_m, 1.5, 1e-6);
+}
+
 static void swapped_colour_fastslam(void) {
     swapped_colour_makes_no_duplicate(CS_ALGO_FASTSLAM2);
 }
@@ -296,6 +329,6 @@ static void swapped_colour_ekf(void) {
     swapped_colour_makes_no_duplicate(CS_ALGO_EKF);
 }
 
-CS_TEST_MAIN(CS_CASE(closed_loop_fastslam), CS_CASE(closed_loop_ekf), CS_CASE(deterministic_fastslam),
+CS_TEST_MAIN(CS_CASE(ekf_probation), CS_CASE(closed_loop_fastslam), CS_CASE(closed_loop_ekf), CS_CASE(deterministic_fastslam),
              CS_CASE(deterministic_ekf), CS_CASE(map_changes), CS_CASE(map_updates_while_driving), CS_CASE(frame_over_capacity), CS_CASE(bad_arguments),
              CS_CASE(swapped_colour_fastslam), CS_CASE(swapped_colour_ekf))

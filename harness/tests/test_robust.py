@@ -30,7 +30,8 @@ OUT = REPO_ROOT / "out" / "robust-ci"
 
 # The CI subset's measured figures per (bar, algorithm): "met" decides the strict xfail, "figures" is what
 # the reason carries (median over the subset; worst run in brackets). Measured with the core at commit
-# 71ef81e (f03e583 gave the same met/not-met, with fastslam2 (b) 0.986 x DR and ekf (b) 0.295 x DR).
+# 71ef81e (f03e583 gave the same met/not-met, with fastslam2 (b) 0.986 x DR and ekf (b) 0.295 x DR); the EKF
+# figures again after its delayed initialisation (ekf (b) 0.190 -> 0.194 x DR).
 MEASURED: dict[tuple[str, str], dict[str, object]] = {
     ("a", "fastslam2"): {"met": True, "figures": "DR after convergence: median 0.248 %, 0.294 deg/100 m "
                                                  "(worst run 0.744 %, 1.281 deg/100 m)"},
@@ -38,8 +39,8 @@ MEASURED: dict[tuple[str, str], dict[str, object]] = {
                                            "(worst run 0.730 %, 1.267 deg/100 m)"},
     ("b", "fastslam2"): {"met": False, "figures": "first lap: median 0.170 % of the lap (<= 0.5 % met) but 0.881 x "
                                                   "dead reckoning (> 0.5 x) (worst run 0.385 %, 2.11 x DR)"},
-    ("b", "ekf"): {"met": True, "figures": "first lap: median 0.027 % of the lap, 0.190 x dead reckoning "
-                                           "(worst run 0.049 %, 0.366 x DR)"},
+    ("b", "ekf"): {"met": True, "figures": "first lap: median 0.036 % of the lap, 0.194 x dead reckoning "
+                                           "(worst run 0.074 %, 0.433 x DR)"},
 }
 
 

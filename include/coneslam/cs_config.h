@@ -23,6 +23,13 @@
 #define CS_EKF_MAX_LANDMARKS 256
 #endif
 
+/* EKF SLAM: landmarks on probation (delayed initialisation). A new cone is tracked here, outside the
+ * joint state, until seen lm_confirm_obs times; only then does it take a row of the covariance, so
+ * false positives and one-off detections never cost joint-state capacity or corrupt the pose. */
+#ifndef CS_EKF_MAX_TENTATIVE
+#define CS_EKF_MAX_TENTATIVE 64
+#endif
+
 /* Cones accepted from one perception frame; the rest of a larger frame is counted and dropped. */
 #ifndef CS_MAX_CONES_PER_FRAME
 #define CS_MAX_CONES_PER_FRAME 64
@@ -52,6 +59,7 @@ _Static_assert(CS_MAX_PARTICLES >= 1 && CS_MAX_PARTICLES <= 8192, "CS_MAX_PARTIC
 _Static_assert(CS_MAX_LANDMARKS >= 16 && CS_MAX_LANDMARKS <= 65536, "CS_MAX_LANDMARKS out of range 16..65536");
 _Static_assert(CS_EKF_MAX_LANDMARKS >= 1 && CS_EKF_MAX_LANDMARKS <= 2048,
                "CS_EKF_MAX_LANDMARKS out of range 1..2048");
+_Static_assert(CS_EKF_MAX_TENTATIVE >= 1 && CS_EKF_MAX_TENTATIVE <= 1024, "CS_EKF_MAX_TENTATIVE out of range 1..1024");
 _Static_assert(CS_MAX_CONES_PER_FRAME >= 1 && CS_MAX_CONES_PER_FRAME <= 1024,
                "CS_MAX_CONES_PER_FRAME out of range 1..1024");
 _Static_assert(CS_ODOM_RING_LEN >= 4 && CS_ODOM_RING_LEN <= 65536, "CS_ODOM_RING_LEN out of range 4..65536");

@@ -216,6 +216,11 @@ typedef struct {
     uint32_t n_visible;
     uint32_t hit_mark[CS_EKF_MAX_LANDMARKS];
     uint32_t mark_counter;
+    /* Delayed initialisation: cones seen fewer than lm_confirm_obs times, each a 2x2 estimate from the
+     * filter's pose, outside the joint state. */
+    cs_lm_t tent[CS_EKF_MAX_TENTATIVE];
+    uint32_t tent_hit[CS_EKF_MAX_TENTATIVE]; /* == mark_counter: seen in this frame */
+    uint32_t n_tent;
     cs_assoc_scratch_t scratch;
     double work[CS_EKF_DIM * 6];
     double P[CS_EKF_DIM * CS_EKF_DIM];  /* lower triangle is authoritative, row-major, stride CS_EKF_DIM */
