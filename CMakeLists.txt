@@ -83,7 +83,7 @@ if(CS_BUILD_FIRMWARE)
   install(FILES firmware/can/ADSDV_2021_VCU_AI_interface_v2.dbc firmware/can/PCAN-GPS_for_ADS-DV.dbc
                 firmware/can/LICENSE firmware/can/README.md
           DESTINATION ${CMAKE_INSTALL_DATADIR}/coneslam/can)
-  install(FILES deploy/coneslam.service DESTINATION /lib/systemd/system)
+  install(FILES deploy/coneslam.service deploy/coneslam-can.service DESTINATION /lib/systemd/system)
   install(PROGRAMS deploy/can-up DESTINATION /usr/lib/coneslam)
   install(FILES README.md DESTINATION ${CMAKE_INSTALL_DOCDIR})
 endif()
@@ -96,7 +96,10 @@ set(CPACK_DEBIAN_FILE_NAME DEB-DEFAULT)
 set(CPACK_DEBIAN_PACKAGE_SECTION misc)
 set(CPACK_DEBIAN_PACKAGE_DEPENDS "libddsc0debian (>= 0.10.2), libinih1, iproute2, libstdc++6")
 set(CPACK_PACKAGING_INSTALL_PREFIX /usr)
-set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA "${PROJECT_SOURCE_DIR}/deploy/postinst;${PROJECT_SOURCE_DIR}/deploy/prerm")
+# conffiles: dpkg keeps a local edit of /etc/coneslam/coneslam.ini across upgrades and reinstalls (and asks,
+# or follows --force-conf*, when the packaged one changed too), and remove leaves it for purge to delete.
+set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA "${PROJECT_SOURCE_DIR}/deploy/postinst;${PROJECT_SOURCE_DIR}/deploy/prerm;${PROJECT_SOURCE_DIR}/deploy/postrm;${PROJECT_SOURCE_DIR}/deploy/conffiles")
+set(CPACK_DEBIAN_PACKAGE_CONTROL_STRICT_PERMISSION ON)
 if(CMAKE_CROSSCOMPILING AND CMAKE_SYSTEM_PROCESSOR STREQUAL "aarch64")
   set(CPACK_DEBIAN_PACKAGE_ARCHITECTURE arm64)
 endif()

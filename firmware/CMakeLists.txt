@@ -16,7 +16,7 @@ target_include_directories(coneslam_cancodec PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_options(coneslam_cancodec PRIVATE -Wall -Wextra -Werror ${CS_FP_FLAGS})
 target_link_libraries(coneslam_cancodec PUBLIC m)
 
-add_library(coneslam_fw STATIC cs_json.c cs_can_odom.c cs_latency.c cs_node_loop.c cs_replay.c cs_outputs.c)
+add_library(coneslam_fw STATIC cs_json.c cs_can_odom.c cs_latency.c cs_health.c cs_node_loop.c cs_replay.c cs_outputs.c)
 target_include_directories(coneslam_fw PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_options(coneslam_fw PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
 target_link_libraries(coneslam_fw PUBLIC coneslam_core coneslam_cancodec m)

@@ -58,17 +58,44 @@ static void usage(FILE *f) {
 typedef struct {
     cs_node_loop_t *loop;
     cs_outputs_t *out;
+    cs_health_t health;
+    int64_t max_age_us, max_lead_us; /* [dds] stamp limits: the replay flags, never rejects, stamps past them */
+    uint64_t clock_flags;
+    bool have_frame;
+    int64_t frame_us;
 } ctx_t;
+
+/* The replay's health word after each input, on the recorded arrival clock: the same word the live node
+ * would have computed at that moment from the same inputs (less what only live has: the interface
+ * state, DDS validation, loop slips). Read-only: the map and poses do not depend on it. */
+static void replay_health(ctx_t *c, int64_t now_us) {
+    cs_health_input_t in;
+    cs_node_loop_health(c->loop, now_us, &in);
+    in.have_frame = c->have_frame;
+    in.frame_us = c->frame_us;
+    in.events[CS_HEALTH_EV_CLOCK] += c->clock_flags;
+    cs_outputs_faults(c->out, now_us, cs_health_update(&c->health, &in));
+}
 
 static void on_can(void *vctx, const cs_replay_can_t *f) {
     ctx_t *c = vctx;
     cs_node_loop_can(c->loop, f->id, f->data, f->len, f->stamp_us);
+    replay_health(c, f->stamp_us);
 }
 
 static void on_frame(void *vctx, const cs_frame_t *f, int64_t arrival_us) {
-    (void)arrival_us;
     ctx_t *c = vctx;
-    cs_node_loop_frame(c->loop, f);
+    /* A stamp the live node would have refused as too old or too far ahead of its clock (the recorded
+     * arrival): the replay still processes the frame, as it always has, but says so. */
+    if ((c->max_age_us > 0 && arrival_us - f->stamp_us > c->max_age_us) ||
+        (c->max_lead_us >= 0 && f->stamp_us - arrival_us > c->max_lead_us)) {
+        c->clock_flags++;
+    }
+    if (cs_node_loop_frame(c->loop, f)) {
+        c->have_frame = true;
+        c->frame_us = arrival_us;
+    }
+    replay_health(c, arrival_us);
 }
 
 static void frame_hook(void *vctx, const cs_node_loop_t *loop, cs_time_us_t stamp_us) {
@@ -235,11 +262,18 @@ int main(int argc, char **argv) {
         cs_replay_free(&replay);
         return 2;
     }
-    ctx_t ctx = {&g_loop, &out};
+    static ctx_t ctx;
+    ctx.loop = &g_loop;
+    ctx.out = &out;
+    ctx.max_age_us = (int64_t)cfg.max_stamp_age_ms * 1000;
+    ctx.max_lead_us = (int64_t)cfg.max_stamp_lead_ms * 1000;
+    cs_health_config_t hc = cs_node_health_config(&cfg);
+    cs_health_init(&ctx.health, &hc);
     cs_replay_sink_t sink = {on_can, on_frame, &ctx};
     cs_replay_run(&replay, &sink);
     const char *algo = cfg.algorithm == CS_ALGO_EKF ? "ekf" : "fastslam2";
-    bool ok = cs_outputs_finish(&out, out_dir, &g_loop, &replay.counters, algo, cfg.seed, rerr, sizeof rerr);
+    cs_outputs_extra_t extra = {&replay.counters, &ctx.health, NULL, NULL};
+    bool ok = cs_outputs_finish(&out, out_dir, &g_loop, &extra, algo, cfg.seed, rerr, sizeof rerr);
     if (!ok) {
         fprintf(stderr, "coneslam-node: %s\n", rerr);
     }

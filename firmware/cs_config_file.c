@@ -81,6 +81,14 @@ static const cs_node_key_info_t k_node_keys[] = {
     N_UINT("dds", max_stamp_age_ms, "ms", "500", "1", "60000", "a sample stamped older than this is rejected"),
     N_UINT("dds", max_stamp_lead_ms, "ms", "100", "0", "60000",
            "a sample stamped further than this in the future is rejected"),
+    N_UINT("dds", perception_silence_ms, "ms", "500", "1", "60000",
+           "no cone frame accepted this long raises a fault bit (PERCEPTION_SILENT)"),
+    N_STRING("dds", interfaces, "eth0",
+             "network interfaces DDS binds to, comma-separated (lo alone: loopback only; empty: CYCLONEDDS_URI "
+             "or Cyclone's own choice)"),
+
+    N_DOUBLE("fastslam", low_neff_ratio, "1", "0.1", "0", "1",
+             "N_eff below this fraction of the particles raises a fault bit (LOW_NEFF; 0: never)"),
 
     N_UINT("loop", loop_period_ms, "ms", "5", "1", "1000", "the loop waits at most this long for input per cycle"),
     N_DOUBLE("loop", pose_rate_hz, "Hz", "50", "0.1", "1000", "/slam/pose publish rate"),
@@ -95,6 +103,16 @@ static const cs_node_key_info_t k_node_keys[] = {
 };
 
 #define N_NODE_KEYS (sizeof k_node_keys / sizeof k_node_keys[0])
+
+cs_health_config_t cs_node_health_config(const cs_node_config_t *cfg) {
+    cs_health_config_t h;
+    h.wheel_silence_us = (int64_t)cfg->wheel_silence_ms * 1000;
+    h.steer_silence_us = (int64_t)cfg->steer_silence_ms * 1000;
+    h.perception_silence_us = (int64_t)cfg->perception_silence_ms * 1000;
+    h.hold_us = (int64_t)(2e6 / cfg->status_rate_hz);
+    h.low_neff_ratio = cfg->low_neff_ratio;
+    return h;
+}
 
 const cs_node_key_info_t *cs_node_keys_table(uint32_t *count) {
     if (count != NULL) {

@@ -22,6 +22,7 @@
 #include <stdint.h>
 
 #include "coneslam/cs_params.h"
+#include "cs_health.h"
 #include "coneslam/cs_types.h"
 
 /* A size for the caller's error buffer that fits every message with a reasonable path. */
@@ -48,6 +49,11 @@ typedef struct {
     double max_cone_range_m;        /* a cone farther than this makes the sample absurd: rejected */
     uint32_t max_stamp_age_ms;      /* a sample stamped older than this (vs. now) is rejected */
     uint32_t max_stamp_lead_ms;     /* a sample stamped further than this in the future is rejected */
+    uint32_t perception_silence_ms; /* no cone frame accepted for this long raises PERCEPTION_SILENT */
+    char interfaces[128];           /* network interfaces DDS binds to, comma-separated ("" = Cyclone's choice) */
+
+    /* --- [fastslam], the node's own key beside the core's --- */
+    double low_neff_ratio;          /* N_eff below this x particles raises LOW_NEFF (0: never) */
 
     /* --- [loop] --- */
     uint32_t loop_period_ms;        /* the loop's cycle: it waits at most this long for input */
@@ -92,6 +98,10 @@ typedef struct {
 /* The node's keys, in file order. *count receives the length. */
 const cs_node_key_info_t *cs_node_keys_table(uint32_t *count);
 const cs_node_key_info_t *cs_node_key_find(const char *name);
+
+/* The health word's thresholds from the config: the silence timeouts, the N_eff floor, and an event
+ * hold of two status periods. */
+cs_health_config_t cs_node_health_config(const cs_node_config_t *cfg);
 
 /* The core's defaults (cs_params_default) and every node key's default. */
 void cs_node_config_default(cs_node_config_t *cfg);

@@ -150,6 +150,9 @@ _Static_assert(CS_DDS_MAX_UPDATES >= 1 && CS_DDS_MAX_UPDATES <= 65536, "CS_DDS_M
 #define CS_DDS_FAULT_LOW_NEFF coneslam_msgs_msg_Status_Constants_FAULT_LOW_NEFF
 #define CS_DDS_FAULT_DDS_WRITE coneslam_msgs_msg_Status_Constants_FAULT_DDS_WRITE
 #define CS_DDS_FAULT_CLOCK coneslam_msgs_msg_Status_Constants_FAULT_CLOCK
+#define CS_DDS_FAULT_CAN_DOWN coneslam_msgs_msg_Status_Constants_FAULT_CAN_DOWN
+#define CS_DDS_FAULT_WHEEL_SILENT coneslam_msgs_msg_Status_Constants_FAULT_WHEEL_SILENT
+#define CS_DDS_FAULT_STEER_SILENT coneslam_msgs_msg_Status_Constants_FAULT_STEER_SILENT
 
 typedef enum {
     CS_DDS_MODE_STARTING = coneslam_msgs_msg_Status_Constants_MODE_STARTING,

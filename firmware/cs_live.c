@@ -12,6 +12,7 @@
 
 #include "coneslam/cs_slam.h"
 #include "cs_dds.h"
+#include "cs_health.h"
 #include "cs_latency.h"
 #include "cs_node_loop.h"
 #include "cs_outputs.h"
@@ -21,9 +22,23 @@
 #define DDS_BURST 8u    /* cone samples consumed per cycle at most */
 #define MAX_CHANGES 512u
 
-#define FAULT_CAN_DOWN (1u << 16)     /* node-level bits beside the DDS adapter's CS_DDS_FAULT_* */
-#define FAULT_WHEEL_SILENT (1u << 17)
-#define FAULT_STEER_SILENT (1u << 18)
+/* cs_health.h's bits are the IDL's (firmware/idl/coneslam_msgs.idl, generated into cs_dds.h): checked
+ * here, where both are visible, so the two can never drift apart. */
+_Static_assert(CS_FAULT_CAN_SILENT == CS_DDS_FAULT_CAN_SILENT, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_PERCEPTION_SILENT == CS_DDS_FAULT_PERCEPTION_SILENT, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_CAN_REJECTS == CS_DDS_FAULT_CAN_REJECTS, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_PERCEPTION_REJECTS == CS_DDS_FAULT_PERCEPTION_REJECTS, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_LOOP_SLIP == CS_DDS_FAULT_LOOP_SLIP, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_NUMERIC == CS_DDS_FAULT_NUMERIC, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_MAP_FULL == CS_DDS_FAULT_MAP_FULL, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_LOW_NEFF == CS_DDS_FAULT_LOW_NEFF, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_DDS_WRITE == CS_DDS_FAULT_DDS_WRITE, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_CLOCK == CS_DDS_FAULT_CLOCK, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_CAN_DOWN == CS_DDS_FAULT_CAN_DOWN, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_WHEEL_SILENT == CS_DDS_FAULT_WHEEL_SILENT, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_STEER_SILENT == CS_DDS_FAULT_STEER_SILENT, "fault bit differs from the IDL");
+
+#define FAULT_LOG_EVERY_US 10000000 /* a bit's raise/clear is logged at most once per 10 s */
 
 static volatile sig_atomic_t g_stop;
 
@@ -149,17 +164,6 @@ static cs_cone_obs_t g_cones[CS_DDS_MAX_CONES_IN];
 static cs_map_change_t g_changes[MAX_CHANGES];
 
 typedef struct {
-    cs_outputs_t *out;
-} hook_ctx_t;
-
-static void frame_hook(void *ctx, const cs_node_loop_t *loop, cs_time_us_t stamp_us) {
-    hook_ctx_t *h = ctx;
-    if (h->out != NULL) {
-        cs_outputs_frame(h->out, loop->slam, stamp_us);
-    }
-}
-
-typedef struct {
     int64_t period_us;
     int64_t next_us;
 } rate_t;
@@ -180,10 +184,230 @@ static bool due(rate_t *r, int64_t now) {
     return true;
 }
 
-int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
-    char err[512];
-    realtime_setup(cfg);
+/* Everything the loop carries from cycle to cycle. */
+typedef struct {
+    const cs_node_config_t *cfg;
+    const char *algo;
+    recorder_t rec;
+    cs_outputs_t out;
+    bool have_out;
+    cs_health_t health;
+    int64_t fault_logged_us[CS_FAULT_BITS];
+    bool can_fault_logged;
+    uint64_t slips;
+    uint64_t publish_errors;  /* publishes that did not succeed, whatever the reason */
+    int64_t max_cycle_us;
+    int64_t last_can_stamp;   /* t_rx of recorded frames: the last CAN frame consumed before them */
+    bool have_frame;
+    int64_t frame_us;         /* CLOCK_REALTIME when the core last accepted a frame */
+    rate_t r_pose, r_map, r_upd, r_status;
+} live_t;
 
+static live_t g_live;
+
+static void frame_hook(void *ctx, const cs_node_loop_t *loop, cs_time_us_t stamp_us) {
+    live_t *L = ctx;
+    if (L->have_out) {
+        cs_outputs_frame(&L->out, loop->slam, stamp_us);
+    }
+}
+
+/* CAN first: the odometry that covers a frame is in the core before the frame. */
+static void live_inputs(live_t *L) {
+    for (uint32_t k = 0; k < CAN_BURST; k++) {
+        cs_can_rx_t rx;
+        int r = cs_socketcan_read(&g_can, &rx);
+        if (r <= 0) {
+            break;
+        }
+        if (rx.is_error) {
+            continue;
+        }
+        record_can(&L->rec, &rx);
+        cs_node_loop_can(&g_loop, rx.id, rx.data, rx.len, rx.stamp_us);
+        L->last_can_stamp = rx.stamp_us;
+    }
+    cs_dds_drain_fd(&g_dds);
+    for (uint32_t k = 0; k < DDS_BURST; k++) {
+        cs_frame_t f;
+        cs_dds_take_t t = cs_dds_take_cones(&g_dds, realtime_us(), &f, g_cones, CS_DDS_MAX_CONES_IN);
+        if (t == CS_DDS_NONE || t == CS_DDS_ERROR) {
+            break;
+        }
+        if (t == CS_DDS_FRAME) {
+            record_frame(&L->rec, &f, L->last_can_stamp);
+            if (cs_node_loop_frame(&g_loop, &f)) {
+                L->have_frame = true;
+                L->frame_us = realtime_us();
+            }
+        }
+    }
+}
+
+/* Logs the bits that changed, each at most once per FAULT_LOG_EVERY_US (a flapping bit must not flood
+ * the journal; its transitions are all counted in stats.json and faults.csv). */
+static void log_fault_changes(live_t *L, uint32_t before, uint32_t after, int64_t now_mono) {
+    uint32_t changed = before ^ after;
+    for (uint32_t b = 0; b < CS_FAULT_BITS; b++) {
+        if (!((changed >> b) & 1u) || cs_health_bit_name(b) == NULL) {
+            continue;
+        }
+        if (L->fault_logged_us[b] != 0 && now_mono - L->fault_logged_us[b] < FAULT_LOG_EVERY_US) {
+            continue;
+        }
+        L->fault_logged_us[b] = now_mono;
+        fprintf(stderr, "coneslam-node: fault %s %s (faults 0x%05X)\n", cs_health_bit_name(b),
+                (after >> b) & 1u ? "raised" : "cleared", after);
+    }
+}
+
+/* The health word from the interface state, the loop's counters and the DDS adapter's. */
+static uint32_t live_health(live_t *L) {
+    uint32_t can_fault = cs_socketcan_poll_health(&g_can, mono_us());
+    if (can_fault && !L->can_fault_logged) {
+        fprintf(stderr, "coneslam-node: CAN %s fault (%s); running on what it has\n", L->cfg->can_interface,
+                cs_socketcan_fault_name(can_fault & (~can_fault + 1u)));
+        L->can_fault_logged = true;
+    } else if (!can_fault && L->can_fault_logged) {
+        fprintf(stderr, "coneslam-node: CAN %s back\n", L->cfg->can_interface);
+        L->can_fault_logged = false;
+    }
+    int64_t now_rt = realtime_us();
+    cs_health_input_t in;
+    cs_node_loop_health(&g_loop, now_rt, &in);
+    in.can_down = can_fault != 0;
+    in.have_frame = L->have_frame;
+    in.frame_us = L->frame_us;
+    const cs_dds_counters_t *dc = cs_dds_counters(&g_dds);
+    uint64_t dds_rejects = 0;
+    for (uint32_t r = 0; r < CS_DDS_REJECT_COUNT; r++) {
+        dds_rejects += dc->rejected[r];
+    }
+    in.events[CS_HEALTH_EV_CONE_REJECTS] += dds_rejects + dc->take_errors;
+    in.events[CS_HEALTH_EV_CLOCK] += dc->rejected[CS_DDS_REJECT_TOO_OLD] + dc->rejected[CS_DDS_REJECT_FUTURE];
+    in.events[CS_HEALTH_EV_DDS_WRITE] = L->publish_errors;
+    in.events[CS_HEALTH_EV_LOOP_SLIPS] = L->slips;
+    uint32_t before = L->health.faults;
+    uint32_t w = cs_health_update(&L->health, &in);
+    log_fault_changes(L, before, w, mono_us());
+    if (L->have_out) {
+        cs_outputs_faults(&L->out, now_rt, w);
+    }
+    return w;
+}
+
+static void live_status(live_t *L, int64_t now_rt, uint32_t faults) {
+    cs_dds_status_t s;
+    memset(&s, 0, sizeof s);
+    cs_dds_status_fill(&s, &g_slam, cs_dds_counters(&g_dds));
+    s.stamp_us = now_rt;
+    s.mode = CS_DDS_MODE_MAPPING;
+    s.algorithm = L->algo;
+    s.latency_count = g_loop.frame_latency.count;
+    s.latency_median_us = (uint32_t)cs_latency_quantile_us(&g_loop.frame_latency, 0.5);
+    s.latency_p99_us = (uint32_t)cs_latency_quantile_us(&g_loop.frame_latency, 0.99);
+    s.latency_max_us = (uint32_t)cs_latency_max_us(&g_loop.frame_latency);
+    s.loop_slips = L->slips;
+    s.loop_max_cycle_us = (uint32_t)L->max_cycle_us;
+    const cs_can_counters_t *cc = &g_loop.can.counters;
+    s.can_frames = cc->frames;
+    s.can_odom_samples = cc->samples;
+    s.can_ignored_id = cc->ignored_id;
+    s.can_rejected_length = cc->rejected_length;
+    s.can_rejected_range = cc->rejected_range;
+    s.can_rejected_unpack = cc->rejected_unpack;
+    s.odom_rejected = g_loop.odom_rejected;
+    s.cones_rejected_core = g_loop.frames_rejected;
+    s.faults = faults;
+    L->publish_errors += cs_dds_publish_status(&g_dds, &s) != CS_OK; /* DDS_WRITE from the next cycle on */
+}
+
+/* Outputs at their rates. Every failed publish is counted (publish_errors; the adapter's writes_failed
+ * counts the dds_write ones among them) and raises DDS_WRITE. */
+static void live_publish(live_t *L, uint32_t faults) {
+    int64_t now = mono_us();
+    int64_t now_rt = realtime_us();
+    if (due(&L->r_pose, now)) {
+        cs_pose_estimate_t e;
+        if (cs_slam_get_pose_predicted(&g_slam, &e) == CS_OK) {
+            L->publish_errors += cs_dds_publish_pose(&g_dds, &e, NULL) != CS_OK;
+        }
+    }
+    if (due(&L->r_upd, now)) {
+        uint32_t n;
+        cs_status_t cst = cs_slam_changes(&g_slam, g_changes, MAX_CHANGES, &n);
+        (void)cst; /* CS_E_FULL: the rest goes out next time */
+        if (n > 0) {
+            L->publish_errors += cs_dds_publish_updates(&g_dds, g_changes, n, now_rt) != CS_OK;
+        }
+    }
+    if (due(&L->r_map, now)) {
+        L->publish_errors += cs_dds_publish_map(&g_dds, &g_slam, now_rt) != CS_OK;
+    }
+    if (due(&L->r_status, now)) {
+        live_status(L, now_rt, faults);
+    }
+}
+
+/* stats.json's live blocks: the DDS adapter's counters and the loop's, so that the file carries every
+ * counter /slam/status does (and the publish counters beside them). */
+static void live_stats_json(FILE *f, const void *ctx) {
+    const live_t *L = ctx;
+    const cs_dds_counters_t *d = cs_dds_counters(&g_dds);
+    fprintf(f, "  \"dds\": {\"samples\": %llu, \"accepted\": %llu, \"cones_accepted\": %llu", (unsigned long long)d->samples,
+            (unsigned long long)d->accepted, (unsigned long long)d->cones_accepted);
+    for (uint32_t r = 1; r < CS_DDS_REJECT_COUNT; r++) {
+        fprintf(f, ", \"rejected_%s\": %llu", cs_dds_reject_name((cs_dds_reject_t)r), (unsigned long long)d->rejected[r]);
+    }
+    fprintf(f, ", \"rejected_core\": %llu, \"no_data\": %llu, \"take_errors\": %llu, \"maps_published\": %llu, "
+               "\"updates_published\": %llu, \"poses_published\": %llu, \"statuses_published\": %llu, "
+               "\"writes_failed\": %llu, \"map_truncated\": %llu},\n",
+            (unsigned long long)g_loop.frames_rejected, (unsigned long long)d->no_data,
+            (unsigned long long)d->take_errors, (unsigned long long)d->maps_published,
+            (unsigned long long)d->updates_published, (unsigned long long)d->poses_published,
+            (unsigned long long)d->statuses_published, (unsigned long long)d->writes_failed,
+            (unsigned long long)d->map_truncated);
+    fprintf(f, "  \"live\": {\"loop_slips\": %llu, \"loop_max_cycle_us\": %lld, \"publish_errors\": %llu},\n",
+            (unsigned long long)L->slips, (long long)L->max_cycle_us, (unsigned long long)L->publish_errors);
+}
+
+/* The Cyclone configuration that binds DDS to [dds] interfaces: "lo" alone is the loopback
+ * configuration (no multicast on lo: unicast discovery to 127.0.0.1); a list gives one NetworkInterface
+ * each; "" leaves it to CYCLONEDDS_URI and Cyclone's defaults (NULL). */
+static const char *dds_interfaces_xml(const char *list, char *buf, size_t cap) {
+    if (list[0] == '\0') {
+        return NULL;
+    }
+    if (strcmp(list, "lo") == 0) {
+        return cs_dds_loopback_config();
+    }
+    size_t n = (size_t)snprintf(buf, cap, "<CycloneDDS><Domain id=\"any\"><General><Interfaces>");
+    const char *p = list;
+    while (*p != '\0' && n < cap) {
+        size_t len = strcspn(p, ",");
+        const char *name = p;
+        while (len > 0 && (*name == ' ')) {
+            name++, len--;
+        }
+        while (len > 0 && name[len - 1] == ' ') {
+            len--;
+        }
+        if (len > 0) {
+            n += (size_t)snprintf(buf + n, cap - n, "<NetworkInterface name=\"%.*s\"/>", (int)len, name);
+        }
+        p += strcspn(p, ",");
+        p += *p == ',';
+    }
+    if (n < cap) {
+        n += (size_t)snprintf(buf + n, cap - n, "</Interfaces></General></Domain></CycloneDDS>");
+    }
+    return n < cap ? buf : NULL;
+}
+
+/* CAN, DDS, the recorder and the file outputs; on failure everything opened is closed again. */
+static int live_open(live_t *L, const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
+    char err[512];
+    static char xml[1024];
     uint32_t ids[8];
     uint32_t n_ids = cs_can_odom_ids(ids, 8);
     if (cs_socketcan_open(&g_can, cfg->can_interface, ids, n_ids, err, sizeof err) != CS_OK) {
@@ -192,34 +416,65 @@ int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
     }
     cs_dds_config_t dcfg;
     cs_dds_config_default(&dcfg);
-    dcfg.cyclone_config_xml = opts->dds_loopback ? cs_dds_loopback_config() : NULL;
+    dcfg.cyclone_config_xml =
+        opts->dds_loopback ? cs_dds_loopback_config() : dds_interfaces_xml(cfg->interfaces, xml, sizeof xml);
     dcfg.expected_frame_id = cfg->cones_frame_id;
     dcfg.max_range_m = cfg->max_cone_range_m;
     dcfg.max_age_us = (int64_t)cfg->max_stamp_age_ms * 1000;
     dcfg.max_future_us = (int64_t)cfg->max_stamp_lead_ms * 1000;
     if (cs_dds_open(&g_dds, cfg->domain_id, &dcfg, err, sizeof err) != CS_OK) {
         fprintf(stderr, "coneslam-node: DDS: %s\n", err);
+        if (!opts->dds_loopback && cfg->interfaces[0] != '\0') {
+            fprintf(stderr, "coneslam-node: DDS is bound to [dds] interfaces = %s: does each exist and have an "
+                            "address?\n", cfg->interfaces);
+        }
         cs_socketcan_close(&g_can);
         return 3;
     }
-    recorder_t rec;
-    if (!recorder_open(&rec, cfg, err, sizeof err)) {
+    if (!recorder_open(&L->rec, cfg, err, sizeof err)) {
         fprintf(stderr, "coneslam-node: %s\n", err);
         cs_dds_close(&g_dds);
         cs_socketcan_close(&g_can);
         return 3;
     }
-    static cs_outputs_t out;
-    hook_ctx_t hook = {NULL};
     if (opts->out_dir != NULL) {
-        if (!cs_outputs_open(&out, opts->out_dir, 1.0, err, sizeof err)) {
+        if (!cs_outputs_open(&L->out, opts->out_dir, 1.0, err, sizeof err)) {
             fprintf(stderr, "coneslam-node: %s\n", err);
+            recorder_close(&L->rec);
+            cs_dds_close(&g_dds);
+            cs_socketcan_close(&g_can);
             return 3;
         }
-        hook.out = &out;
+        L->have_out = true;
     }
+    return 0;
+}
+
+static void live_cycle_timing(live_t *L, int64_t cycle_start, int64_t period_us) {
+    int64_t cycle = mono_us() - cycle_start;
+    if (cycle > L->max_cycle_us) {
+        L->max_cycle_us = cycle;
+    }
+    if (cycle > period_us) {
+        L->slips++;
+    }
+}
+
+int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
+    char err[512];
+    realtime_setup(cfg);
+    live_t *L = &g_live;
+    memset(L, 0, sizeof *L);
+    L->cfg = cfg;
+    L->algo = cfg->algorithm == CS_ALGO_EKF ? "ekf" : "fastslam2";
+    int orc = live_open(L, cfg, opts);
+    if (orc != 0) {
+        return orc;
+    }
+    cs_health_config_t hc = cs_node_health_config(cfg);
+    cs_health_init(&L->health, &hc);
     g_loop.on_frame = frame_hook;
-    g_loop.hook_ctx = &hook;
+    g_loop.hook_ctx = L;
     cs_pose_t start = {0.0, 0.0, 0.0};
     cs_status_t st = cs_node_loop_init(&g_loop, &g_slam, cfg->algorithm, &cfg->slam, start, cfg->seed,
                                        cfg->use_yaw_rate);
@@ -233,18 +488,13 @@ int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
     sigaction(SIGINT, &sa, NULL);
     sigaction(SIGTERM, &sa, NULL);
 
-    const char *algo = cfg->algorithm == CS_ALGO_EKF ? "ekf" : "fastslam2";
-    fprintf(stderr, "coneslam-node: live: %s on %s, DDS domain %u%s, %s\n", algo, cfg->can_interface, cfg->domain_id,
-            opts->dds_loopback ? " (loopback)" : "", cfg->record_dir[0] ? cfg->record_dir : "not recording");
+    fprintf(stderr, "coneslam-node: live: %s on %s, DDS domain %u%s, %s\n", L->algo, cfg->can_interface,
+            cfg->domain_id, opts->dds_loopback ? " (loopback)" : "",
+            cfg->record_dir[0] ? cfg->record_dir : "not recording");
     int64_t t0 = mono_us();
-    rate_t r_pose = rate(cfg->pose_rate_hz, t0), r_map = rate(cfg->map_rate_hz, t0);
-    rate_t r_upd = rate(cfg->updates_rate_hz, t0), r_status = rate(cfg->status_rate_hz, t0);
+    L->r_pose = rate(cfg->pose_rate_hz, t0), L->r_map = rate(cfg->map_rate_hz, t0);
+    L->r_upd = rate(cfg->updates_rate_hz, t0), L->r_status = rate(cfg->status_rate_hz, t0);
     int64_t period_us = (int64_t)cfg->loop_period_ms * 1000;
-    uint64_t slips = 0;
-    int64_t max_cycle_us = 0;
-    int64_t last_can_stamp = 0; /* t_rx of recorded frames: the last CAN frame consumed before them */
-    uint32_t faults = 0;
-    bool can_fault_logged = false;
     while (!g_stop) {
         if (opts->duration_s > 0.0 && (double)(mono_us() - t0) * 1e-6 >= opts->duration_s) {
             break;
@@ -255,114 +505,19 @@ int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
             fprintf(stderr, "coneslam-node: poll: %s\n", strerror(errno));
         }
         int64_t cycle_start = mono_us();
-        /* CAN first: the odometry that covers a frame is in the core before the frame. */
-        for (uint32_t k = 0; k < CAN_BURST; k++) {
-            cs_can_rx_t rx;
-            int r = cs_socketcan_read(&g_can, &rx);
-            if (r <= 0) {
-                break;
-            }
-            if (rx.is_error) {
-                continue;
-            }
-            record_can(&rec, &rx);
-            cs_node_loop_can(&g_loop, rx.id, rx.data, rx.len, rx.stamp_us);
-            last_can_stamp = rx.stamp_us;
-        }
-        cs_dds_drain_fd(&g_dds);
-        for (uint32_t k = 0; k < DDS_BURST; k++) {
-            cs_frame_t f;
-            cs_dds_take_t t = cs_dds_take_cones(&g_dds, realtime_us(), &f, g_cones, CS_DDS_MAX_CONES_IN);
-            if (t == CS_DDS_NONE || t == CS_DDS_ERROR) {
-                break;
-            }
-            if (t == CS_DDS_FRAME) {
-                record_frame(&rec, &f, last_can_stamp);
-                cs_node_loop_frame(&g_loop, &f);
-            }
-        }
-        /* Health: interface state, and silence of the signals the motion model needs. */
-        uint32_t can_fault = cs_socketcan_poll_health(&g_can, mono_us());
-        int64_t now_rt = realtime_us();
-        faults &= ~(FAULT_CAN_DOWN | FAULT_WHEEL_SILENT | FAULT_STEER_SILENT);
-        if (can_fault) {
-            faults |= FAULT_CAN_DOWN;
-            if (!can_fault_logged) {
-                fprintf(stderr, "coneslam-node: CAN %s fault (%s); running on what it has\n", cfg->can_interface,
-                        cs_socketcan_fault_name(can_fault & (~can_fault + 1u)));
-                can_fault_logged = true;
-            }
-        } else if (can_fault_logged) {
-            fprintf(stderr, "coneslam-node: CAN %s back\n", cfg->can_interface);
-            can_fault_logged = false;
-        }
-        if (now_rt - g_loop.can.last_speed_us > (int64_t)cfg->wheel_silence_ms * 1000) {
-            faults |= FAULT_WHEEL_SILENT;
-        }
-        if (!g_loop.can.have_steer || now_rt - g_loop.can.steer_stamp_us > (int64_t)cfg->steer_silence_ms * 1000) {
-            faults |= FAULT_STEER_SILENT;
-        }
-        /* Outputs at their rates. */
-        int64_t now = mono_us();
-        if (due(&r_pose, now)) {
-            cs_pose_estimate_t e;
-            if (cs_slam_get_pose_predicted(&g_slam, &e) == CS_OK && cs_dds_publish_pose(&g_dds, &e, NULL) != CS_OK) {
-                faults |= CS_DDS_FAULT_DDS_WRITE;
-            }
-        }
-        if (due(&r_upd, now)) {
-            uint32_t n;
-            cs_status_t cst = cs_slam_changes(&g_slam, g_changes, MAX_CHANGES, &n);
-            (void)cst; /* CS_E_FULL: the rest goes out next time */
-            if (n > 0 && cs_dds_publish_updates(&g_dds, g_changes, n, now_rt) != CS_OK) {
-                faults |= CS_DDS_FAULT_DDS_WRITE;
-            }
-        }
-        if (due(&r_map, now) && cs_dds_publish_map(&g_dds, &g_slam, now_rt) != CS_OK) {
-            faults |= CS_DDS_FAULT_DDS_WRITE;
-        }
-        if (due(&r_status, now)) {
-            cs_dds_status_t s;
-            memset(&s, 0, sizeof s);
-            cs_dds_status_fill(&s, &g_slam, cs_dds_counters(&g_dds));
-            s.stamp_us = now_rt;
-            s.mode = CS_DDS_MODE_MAPPING;
-            s.algorithm = algo;
-            s.latency_count = g_loop.frame_latency.count;
-            s.latency_median_us = (uint32_t)cs_latency_quantile_us(&g_loop.frame_latency, 0.5);
-            s.latency_p99_us = (uint32_t)cs_latency_quantile_us(&g_loop.frame_latency, 0.99);
-            s.latency_max_us = (uint32_t)cs_latency_max_us(&g_loop.frame_latency);
-            s.loop_slips = slips;
-            s.loop_max_cycle_us = (uint32_t)max_cycle_us;
-            const cs_can_counters_t *cc = &g_loop.can.counters;
-            s.can_frames = cc->frames;
-            s.can_odom_samples = cc->samples;
-            s.can_ignored_id = cc->ignored_id;
-            s.can_rejected_length = cc->rejected_length;
-            s.can_rejected_range = cc->rejected_range;
-            s.can_rejected_unpack = cc->rejected_unpack;
-            s.odom_rejected = g_loop.odom_rejected;
-            s.cones_rejected_core = g_loop.frames_rejected;
-            s.faults = faults | (slips ? CS_DDS_FAULT_LOOP_SLIP : 0u);
-            if (cs_dds_publish_status(&g_dds, &s) != CS_OK) {
-                faults |= CS_DDS_FAULT_DDS_WRITE;
-            }
-        }
-        int64_t cycle = mono_us() - cycle_start;
-        if (cycle > max_cycle_us) {
-            max_cycle_us = cycle;
-        }
-        if (cycle > period_us) {
-            slips++;
-        }
+        live_inputs(L);
+        live_publish(L, live_health(L));
+        live_cycle_timing(L, cycle_start, period_us);
     }
-    fprintf(stderr, "coneslam-node: stopping: %llu frames, map %u cones, %llu loop slips (max cycle %lld us)\n",
-            (unsigned long long)g_loop.frame_latency.count, cs_slam_map_count(&g_slam), (unsigned long long)slips,
-            (long long)max_cycle_us);
-    recorder_close(&rec);
+    fprintf(stderr, "coneslam-node: stopping: %llu frames, map %u cones, %llu loop slips (max cycle %lld us), "
+                    "faults 0x%05X (ever set: 0x%05X)\n",
+            (unsigned long long)g_loop.frame_latency.count, cs_slam_map_count(&g_slam), (unsigned long long)L->slips,
+            (long long)L->max_cycle_us, L->health.faults, L->health.seen);
+    recorder_close(&L->rec);
     int rc = 0;
-    if (opts->out_dir != NULL) {
-        if (!cs_outputs_finish(&out, opts->out_dir, &g_loop, NULL, algo, cfg->seed, err, sizeof err)) {
+    if (L->have_out) {
+        cs_outputs_extra_t extra = {NULL, &L->health, live_stats_json, L};
+        if (!cs_outputs_finish(&L->out, opts->out_dir, &g_loop, &extra, L->algo, cfg->seed, err, sizeof err)) {
             fprintf(stderr, "coneslam-node: %s\n", err);
             rc = 3;
         }

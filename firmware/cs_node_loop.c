@@ -29,17 +29,43 @@ void cs_node_loop_can(cs_node_loop_t *loop, uint32_t id, const uint8_t *data, ui
     }
 }
 
-void cs_node_loop_frame(cs_node_loop_t *loop, const cs_frame_t *frame) {
+bool cs_node_loop_frame(cs_node_loop_t *loop, const cs_frame_t *frame) {
     loop->frames_in++;
     uint64_t t0 = cs_monotonic_ns();
     cs_status_t st = cs_slam_add_frame(loop->slam, frame);
     uint64_t dt = cs_monotonic_ns() - t0;
     if (st != CS_OK) {
         loop->frames_rejected++;
-        return;
+        return false;
     }
     cs_latency_add(&loop->frame_latency, dt);
     if (loop->on_frame != NULL) {
         loop->on_frame(loop->hook_ctx, loop, frame->stamp_us);
+    }
+    return true;
+}
+
+void cs_node_loop_health(const cs_node_loop_t *loop, int64_t now_us, cs_health_input_t *in) {
+    memset(in, 0, sizeof *in);
+    in->now_us = now_us;
+    const cs_can_counters_t *cc = &loop->can.counters;
+    in->have_speed = cc->speeds > 0;
+    in->speed_us = loop->can.last_speed_us;
+    in->have_steer = loop->can.have_steer;
+    in->steer_us = loop->can.steer_stamp_us;
+    /* A frame the decoder refused, or a sample the core refused: both are CAN input lost. Foreign ids
+     * (ignored_id) are other traffic on a shared bus, not a fault. */
+    in->events[CS_HEALTH_EV_CAN_REJECTS] = cc->rejected_length + cc->rejected_range + cc->rejected_unpack +
+                                           loop->odom_rejected;
+    in->events[CS_HEALTH_EV_CONE_REJECTS] = loop->frames_rejected;
+    const cs_counters_t *c = cs_slam_counters(loop->slam);
+    in->events[CS_HEALTH_EV_NUMERIC] = c->numeric_failures;
+    in->events[CS_HEALTH_EV_MAP_FULL] = c->landmark_capacity_overflow;
+    /* A frame stamped ahead of the newest odometry by more than the sync allows: the perception clock and
+     * the CAN stamps (the node's clock) disagree. */
+    in->events[CS_HEALTH_EV_CLOCK] = c->frames_rejected_future;
+    if (loop->slam->algorithm == CS_ALGO_FASTSLAM2 && c->frames_accepted > 0) {
+        in->neff = cs_slam_neff(loop->slam);
+        in->n_particles = loop->slam->params.n_particles;
     }
 }

@@ -11,6 +11,7 @@
 
 #include "coneslam/cs_slam.h"
 #include "cs_can_odom.h"
+#include "cs_health.h"
 #include "cs_latency.h"
 
 typedef struct cs_node_loop cs_node_loop_t;
@@ -32,6 +33,10 @@ struct cs_node_loop {
 cs_status_t cs_node_loop_init(cs_node_loop_t *loop, cs_slam_t *slam, cs_algorithm_t algorithm,
                               const cs_params_t *params, cs_pose_t start, uint64_t seed, bool use_yaw_rate);
 void cs_node_loop_can(cs_node_loop_t *loop, uint32_t id, const uint8_t *data, uint8_t len, int64_t stamp_us);
-void cs_node_loop_frame(cs_node_loop_t *loop, const cs_frame_t *frame);
+/* True when the core accepted the frame. */
+bool cs_node_loop_frame(cs_node_loop_t *loop, const cs_frame_t *frame);
+/* The health inputs the loop body knows (CAN stamps and rejections, the core's counters, N_eff) at
+ * now_us; the adapter adds its own (interface state, DDS counters, loop slips, the newest frame). */
+void cs_node_loop_health(const cs_node_loop_t *loop, int64_t now_us, cs_health_input_t *in);
 
 #endif

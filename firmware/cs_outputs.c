@@ -55,7 +55,33 @@ bool cs_outputs_open(cs_outputs_t *o, const char *out_dir, double timeline_perio
         }
         fprintf(o->timeline, "t,id,tag,x,y\n");
     }
+    o->faults = open_in(out_dir, "faults.csv", err, err_len);
+    if (o->faults == NULL) {
+        fclose(o->poses);
+        if (o->timeline) fclose(o->timeline);
+        o->poses = o->timeline = NULL;
+        return false;
+    }
+    fprintf(o->faults, "t,faults,names\n");
     return true;
+}
+
+void cs_outputs_faults(cs_outputs_t *o, cs_time_us_t t_us, uint32_t faults) {
+    if (o->faults == NULL || (o->have_faults && faults == o->last_faults)) {
+        return;
+    }
+    o->have_faults = true;
+    o->last_faults = faults;
+    cs_print_seconds(o->faults, t_us);
+    fprintf(o->faults, ",0x%05X,", faults);
+    const char *sep = "";
+    for (uint32_t b = 0; b < CS_FAULT_BITS; b++) {
+        if ((faults >> b) & 1u) {
+            fprintf(o->faults, "%s%s", sep, cs_health_bit_name(b));
+            sep = "|";
+        }
+    }
+    fputc('\n', o->faults);
 }
 
 void cs_print_seconds(FILE *f, cs_time_us_t t_us) {
@@ -135,15 +161,36 @@ static void calibration_json(FILE *s, const cs_slam_t *slam) {
             cal.n_moving, cal.n_rejected);
 }
 
-bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_t *loop, const cs_replay_counters_t *rc,
+/* "health": the word at the end, every bit ever set, and per bit how often it was raised and cleared. */
+static void health_json(FILE *s, const cs_health_t *h) {
+    fprintf(s, "  \"health\": {\"faults\": %u, \"seen\": %u, \"bits\": {", h->faults, h->seen);
+    const char *sep = "";
+    for (uint32_t b = 0; b < CS_FAULT_BITS; b++) {
+        const char *name = cs_health_bit_name(b);
+        if (name == NULL) {
+            continue;
+        }
+        fprintf(s, "%s\"%s\": {\"bit\": %u, \"set\": %s, \"raised\": %llu, \"cleared\": %llu}", sep, name,
+                1u << b, (h->faults >> b) & 1u ? "true" : "false", (unsigned long long)h->raised[b],
+                (unsigned long long)h->cleared[b]);
+        sep = ", ";
+    }
+    fprintf(s, "}},\n");
+}
+
+bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_t *loop, const cs_outputs_extra_t *extra,
                        const char *algorithm, uint64_t seed, char *err, size_t err_len) {
+    const cs_replay_counters_t *rc = extra != NULL ? extra->replay : NULL;
     if (o->poses) {
         fclose(o->poses);
     }
     if (o->timeline) {
         fclose(o->timeline);
     }
-    o->poses = o->timeline = NULL;
+    if (o->faults) {
+        fclose(o->faults);
+    }
+    o->poses = o->timeline = o->faults = NULL;
     FILE *m = open_in(out_dir, "map.csv", err, err_len);
     if (m == NULL) {
         return false;
@@ -192,6 +239,12 @@ bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_
                 (unsigned long long)rc->can_fd_or_remote, (unsigned long long)rc->cones_lines,
                 (unsigned long long)rc->cones_malformed, (unsigned long long)rc->cones_bad_entries,
                 (unsigned long long)rc->cones_over_line_cap, (unsigned long long)rc->out_of_order);
+    }
+    if (extra != NULL && extra->health != NULL) {
+        health_json(s, extra->health);
+    }
+    if (extra != NULL && extra->write_live != NULL) {
+        extra->write_live(s, extra->live_ctx);
     }
     fprintf(s, "  \"loop\": {\"frames_in\": %llu, \"frames_rejected\": %llu, \"odom_rejected\": %llu}\n}\n",
             (unsigned long long)loop->frames_in, (unsigned long long)loop->frames_rejected,

@@ -63,9 +63,11 @@ def compare(x86_build: Path, arm_build: Path, out: Path) -> int:
 
 
 REQUIRED_FILES = ("./usr/bin/coneslam-node", "./etc/coneslam/coneslam.ini", "./lib/systemd/system/coneslam.service",
+                  "./lib/systemd/system/coneslam-can.service",
                   "./usr/lib/coneslam/can-up", "./usr/share/coneslam/can/ADSDV_2021_VCU_AI_interface_v2.dbc",
                   "./usr/share/coneslam/can/LICENSE", "./usr/share/doc/coneslam/README.md")
-UNIT_MUST_HAVE = ("Restart=on-failure", "LimitRTPRIO=", "LimitMEMLOCK=infinity", "ExecStartPre=/usr/lib/coneslam/can-up",
+UNIT_MUST_HAVE = ("Restart=on-failure", "LimitRTPRIO=", "LimitMEMLOCK=infinity", "Wants=coneslam-can.service",
+                  "DynamicUser=yes", "AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK",
                   "ExecStart=/usr/bin/coneslam-node --config /etc/coneslam/coneslam.ini")
 
 
@@ -86,8 +88,19 @@ def check_deb(deb: Path) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         subprocess.run(["dpkg-deb", "-x", str(deb), tmp], check=True)
         unit = (Path(tmp) / "lib/systemd/system/coneslam.service").read_text()
+        can_path = Path(tmp) / "lib/systemd/system/coneslam-can.service"
+        can_unit = can_path.read_text() if can_path.exists() else ""  # its absence is reported above
+        ctrl = Path(tmp) / "DEBIAN"
+        subprocess.run(["dpkg-deb", "-e", str(deb), str(ctrl)], check=True)
+        conffiles = (ctrl / "conffiles").read_text().split() if (ctrl / "conffiles").exists() else []
+        scripts = {p.name for p in ctrl.iterdir()}
         node = subprocess.run(["file", str(Path(tmp) / "usr/bin/coneslam-node")], capture_output=True, text=True).stdout
     problems += [f"unit lacks {m}" for m in UNIT_MUST_HAVE if m not in unit]
+    if "ExecStart=/usr/lib/coneslam/can-up" not in can_unit or "CapabilityBoundingSet=CAP_NET_ADMIN" not in can_unit:
+        problems.append("coneslam-can.service does not run can-up with CAP_NET_ADMIN alone")
+    if conffiles != ["/etc/coneslam/coneslam.ini"]:
+        problems.append(f"conffiles is {conffiles}, not /etc/coneslam/coneslam.ini")
+    problems += [f"no {s} maintainer script" for s in ("postinst", "prerm", "postrm") if s not in scripts]
     if "ARM aarch64" not in node:
         problems.append(f"coneslam-node is not an aarch64 binary: {node.strip()}")
     for p in problems:

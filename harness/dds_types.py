@@ -177,6 +177,9 @@ class StatusConstants:
     FAULT_LOW_NEFF = 128
     FAULT_DDS_WRITE = 256
     FAULT_CLOCK = 512
+    FAULT_CAN_DOWN = 65536
+    FAULT_WHEEL_SILENT = 131072
+    FAULT_STEER_SILENT = 262144
 
 
 TAG_NAMES: dict[int, str] = {0: "unknown", 1: "blue", 2: "yellow", 3: "orange", 4: "big_orange"}
