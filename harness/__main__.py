@@ -9,6 +9,8 @@
     python -m harness drift ...       (harness.drift: RPE and first-lap error of one run, --dr for dead reckoning)
     python -m harness trackgen ...    (harness.trackgen: a procedural FS-like track)
     python -m harness thesis-tracks   (harness.thesis_tracks: rewrite the thesis's five test tracks)
+    python -m harness import-bag ...  (harness.bags: a rosbag2, MCAP or sqlite3, to a run directory)
+    python -m harness export-bag ...  (harness.bags: a run and the node's outputs to a rosbag2)
 """
 
 from __future__ import annotations
@@ -85,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     if cmd == "trackgen":
         from harness import trackgen
         return trackgen.main(rest)
+    if cmd in ("import-bag", "export-bag"):
+        from harness import bags
+        return bags.import_main(rest) if cmd == "import-bag" else bags.export_main(rest)
     if cmd == "thesis-tracks":
         from harness import thesis_tracks
         return int(thesis_tracks.main() or 0)

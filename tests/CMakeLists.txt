@@ -61,6 +61,10 @@ if(TARGET coneslam_dds)
   # loopback) and by hand (XCDR2, big-endian, truncations).
   cs_add_test(test_dds)
   target_link_libraries(test_dds PRIVATE coneslam_dds)
+  # The wire format against rosbags' CDR (rosbags-serialised samples into the decoder; the adapter's
+  # publications are plain CDR); also the probe harness/tests/test_bags.py drives (decode / publish).
+  cs_add_test(test_cdr_wire)
+  target_link_libraries(test_cdr_wire PRIVATE coneslam_dds)
   # The interop probe driven by harness/tests/test_dds.py (a build target, not a ctest).
   add_executable(dds_probe dds_probe.c)
   target_include_directories(dds_probe PRIVATE ${PROJECT_SOURCE_DIR}/src)
