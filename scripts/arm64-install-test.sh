@@ -14,7 +14,7 @@
 # Every step is timed. Needs root (chroot, mounts); network only to Debian's package mirror.
 #   scripts/arm64-install-test.sh [DEB]    default: the newest build-aarch64/coneslam_*_arm64.deb
 #   CS_ARM64_ROOT=DIR (default /tmp/coneslam-arm64-root, wiped first)  CS_KEEP_ROOT=1: leave it
-#   CS_DEBIAN_MIRROR=URL (default: the host's first Debian URI, else http://deb.debian.org/debian)
+#   CS_DEBIAN_MIRROR=URL (default: the host's own Debian URI, from its apt sources)
 set -euo pipefail
 repo=$(cd "$(dirname "$0")/.." && pwd)
 deb=${1:-$(ls -1t "$repo"/build-aarch64/coneslam_*_arm64.deb 2>/dev/null | head -n 1 || true)}
@@ -59,7 +59,10 @@ grep -q '^flags: .*F' /proc/sys/fs/binfmt_misc/qemu-aarch64 || die "qemu-aarch64
 
 mirror=${CS_DEBIAN_MIRROR:-$(grep -hoE '^URIs: *http[^ ]*/debian$' /etc/apt/sources.list.d/*.sources 2>/dev/null \
   | head -n 1 | sed 's/^URIs: *//' || true)}
-mirror=${mirror:-http://deb.debian.org/debian}
+if [ -z "$mirror" ]; then
+  mirror=$(grep -hoE '^deb +http[^ ]*/debian ' /etc/apt/sources.list 2>/dev/null | head -n 1 | awk '{print $2}' || true)
+fi
+[ -n "$mirror" ] || die "no Debian mirror in this host's apt sources: set CS_DEBIAN_MIRROR=URL"
 
 # ---- the clean root --------------------------------------------------------------------------------
 cleanup() {
