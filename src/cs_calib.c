@@ -104,9 +104,9 @@ double cs_calib_heading_var_rate(const cs_params_t *p, const cs_calib_t *c, cons
     return var * p->calib_heading_corr_s;
 }
 
-static void drift(const cs_params_t *p, cs_calib_t *c, cs_time_us_t stamp_us) {
-    if (c->have_last && stamp_us > c->last_us) {
-        double dt_s = (double)(stamp_us - c->last_us) * 1e-6;
+/* The variances' growth over dt_s (0 for the first sample: nothing to grow over). */
+static void drift(const cs_params_t *p, cs_calib_t *c, double dt_s) {
+    if (dt_s > 0.0) {
         for (int i = 0; i < CS_CALIB_N; i++) {
             double s = prior_sigma(p, i) * CS_CALIB_DRIFT_PER_SQRT_S;
             c->P[i][i] += s * s * dt_s;
@@ -125,8 +125,6 @@ static void drift(const cs_params_t *p, cs_calib_t *c, cs_time_us_t stamp_us) {
             }
         }
     }
-    c->last_us = stamp_us;
-    c->have_last = true;
 }
 
 /* One Kalman update with m (1 or 2) scalar measurements: innovation nu, rows of H, noise R.
@@ -284,11 +282,15 @@ void cs_calib_update(const cs_params_t *p, cs_calib_t *c, const cs_calib_input_t
     if (!p->calib_enabled) {
         return;
     }
-    double dt_s = c->have_last && in->stamp_us > c->last_us ? (double)(in->stamp_us - c->last_us) * 1e-6 : 0.01;
-    drift(p, c, in->stamp_us);
+    /* One time step for both the variances' drift and the lagged-rate filter (the latter assumes 10 ms
+     * for the first sample). */
+    double dt_s = c->have_last && in->stamp_us > c->last_us ? (double)(in->stamp_us - c->last_us) * 1e-6 : 0.0;
+    drift(p, c, dt_s);
+    c->last_us = in->stamp_us;
+    c->have_last = true;
     learn(p, c, in);
     bound(p, c);
-    track_rate(p, c, in, dt_s);
+    track_rate(p, c, in, dt_s > 0.0 ? dt_s : 0.01);
 }
 
 static void learn(const cs_params_t *p, cs_calib_t *c, const cs_calib_input_t *in) {

@@ -209,7 +209,8 @@ static void tentative_promote(cs_slam_t *slam, uint32_t j, const cs_obs_t *o, ui
 
 /* A detection far from every landmark, joint or tentative, founds a tentative one (or, when one
  * observation confirms, a joint one at once). A full buffer is counted as a capacity overflow. */
-static void tentative_found(cs_slam_t *slam, const cs_obs_t *o, const cs_pose_t *pose, uint32_t mark) {
+static void tentative_found(cs_slam_t *slam, const cs_obs_t *o, double mx, double my, double cov[2][2],
+                            uint32_t mark) {
     cs_ekf_t *e = &slam->u.ekf;
     const cs_params_t *p = &slam->params;
     if (p->lm_confirm_obs <= 1) {
@@ -222,8 +223,6 @@ static void tentative_found(cs_slam_t *slam, const cs_obs_t *o, const cs_pose_t 
         slam->counters.landmark_capacity_overflow++;
         return;
     }
-    double mx, my, cov[2][2];
-    cs_lm_from_obs(p, pose, o, &mx, &my, cov);
     uint32_t j = e->n_tent++;
     memset(&e->tent[j], 0, sizeof e->tent[j]);
     cs_lm_found(p, &e->tent[j], mx, my, cov, o->tag);
@@ -240,16 +239,16 @@ static void tentative_observe(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_o
     cs_pose_t pose = pose_of(e);
     uint32_t order[CS_MAX_CONES_PER_FRAME], best[CS_MAX_CONES_PER_FRAME], n = 0;
     double best_d2[CS_MAX_CONES_PER_FRAME];
+    double mx[CS_MAX_CONES_PER_FRAME], my[CS_MAX_CONES_PER_FRAME], cov[CS_MAX_CONES_PER_FRAME][2][2];
     for (uint32_t k = 0; k < n_obs; k++) {
         if (sc->fate[k] != CS_OBS_NEW) {
             continue;
         }
-        double mx, my, cov[2][2];
-        cs_lm_from_obs(p, &pose, &obs[k], &mx, &my, cov);
+        cs_lm_from_obs(p, &pose, &obs[k], &mx[k], &my[k], cov[k]);
         best[k] = CS_SLOT_NONE;
         best_d2[k] = HUGE_VAL;
         for (uint32_t j = 0; j < e->n_tent; j++) {
-            double d2 = tentative_d2(p, &e->tent[j], mx, my, cov, obs[k].tag);
+            double d2 = tentative_d2(p, &e->tent[j], mx[k], my[k], cov[k], obs[k].tag);
             if (d2 < best_d2[k]) {
                 best_d2[k] = d2;
                 best[k] = j;
@@ -280,7 +279,7 @@ static void tentative_observe(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_o
             hit_by[j] = k;
             slam->counters.associations++;
         } else if (best_d2[k] >= p->new_landmark_chi2) {
-            tentative_found(slam, &obs[k], &pose, mark);
+            tentative_found(slam, &obs[k], mx[k], my[k], cov[k], mark);
         } else {
             slam->counters.ambiguous_ignored++;
         }
