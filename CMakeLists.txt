@@ -40,7 +40,13 @@ set(CS_CORE_SOURCES
   ${PROJECT_SOURCE_DIR}/src/cs_fastslam.c
   ${PROJECT_SOURCE_DIR}/src/cs_ekf.c
   ${PROJECT_SOURCE_DIR}/src/cs_ekf_shim.cpp
-  ${PROJECT_SOURCE_DIR}/src/cs_slam.c)
+  ${PROJECT_SOURCE_DIR}/src/cs_slam.c
+  ${PROJECT_SOURCE_DIR}/src/backend/cs_sky.c
+  ${PROJECT_SOURCE_DIR}/src/backend/cs_be.c
+  ${PROJECT_SOURCE_DIR}/src/backend/cs_be_record.c
+  ${PROJECT_SOURCE_DIR}/src/backend/cs_be_closure.c
+  ${PROJECT_SOURCE_DIR}/src/backend/cs_be_factors.c
+  ${PROJECT_SOURCE_DIR}/src/backend/cs_be_solve.c)
 
 # cs_core_library(NAME [DEFINE ...]): the core, optionally with capacities overridden (tests build a
 # small-capacity variant to drive every overflow path).

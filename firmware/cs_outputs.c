@@ -161,6 +161,28 @@ static void calibration_json(FILE *s, const cs_slam_t *slam) {
             cal.n_moving, cal.n_rejected);
 }
 
+/* The lap-closure back-end: mode, the closure, the last solve (core units). */
+static void backend_json(FILE *s, const cs_slam_t *slam) {
+    cs_backend_status_t b;
+    if (cs_slam_backend_status(slam, &b) != CS_OK) {
+        return;
+    }
+    fprintf(s, "  \"backend\": {\"mode\": \"%s\", \"closures_accepted\": %u, \"closures_rejected\": %u, "
+               "\"closure_stamp_us\": %lld, \"adopted_stamp_us\": %lld, \"closure_matches\": %u, "
+               "\"closure_shift_m\": %.9g, \"closure_rot_rad\": %.9g, \"closure_rms_m\": %.9g, "
+               "\"keyframes\": %u, \"landmarks\": %u, \"observations\": %u, \"iterations\": %u, "
+               "\"slices\": %u, \"cost_initial\": %.9g, \"cost_final\": %.9g, \"max_correction_m\": %.9g, "
+               "\"record_overflow\": %llu, \"numeric_failures\": %llu, \"calib_gyro_bias_radps\": %.9g, "
+               "\"calib_curvature_radpm\": %.9g, \"calib_speed_scale\": %.9g, \"calib_slip_pmps2\": %.9g, "
+               "\"adoptions\": %u, \"frames_not_recorded\": %llu},\n",
+            cs_mode_name(b.mode), b.closures_accepted, b.closures_rejected, (long long)b.closure_stamp_us,
+            (long long)b.adopted_stamp_us, b.closure_matches, b.closure_shift_m, b.closure_rot_rad, b.closure_rms_m,
+            b.keyframes, b.landmarks, b.observations, b.iterations, b.slices, b.cost_initial, b.cost_final,
+            b.max_correction_m, (unsigned long long)b.record_overflow, (unsigned long long)b.numeric_failures,
+            b.calib_gyro_bias_radps, b.calib_curvature_radpm, b.calib_speed_scale, b.calib_slip_pmps2, b.adoptions,
+            (unsigned long long)b.frames_not_recorded);
+}
+
 /* "health": the word at the end, every bit ever set, and per bit how often it was raised and cleared. */
 static void health_json(FILE *s, const cs_health_t *h) {
     fprintf(s, "  \"health\": {\"faults\": %u, \"seen\": %u, \"bits\": {", h->faults, h->seen);
@@ -223,6 +245,7 @@ bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_
     fprintf(s, "    \"odom_ring_folded\": %llu\n  },\n", (unsigned long long)c->odom_ring_folded);
 #undef C
     calibration_json(s, loop->slam);
+    backend_json(s, loop->slam);
     fprintf(s, "  \"can\": {\"frames\": %llu, \"speeds\": %llu, \"steers\": %llu, \"yaw_rates\": %llu, "
                "\"ignored_id\": %llu, \"rejected_length\": %llu, \"rejected_range\": %llu, \"rejected_unpack\": %llu, "
                "\"speeds_without_steer\": %llu, \"samples\": %llu},\n",

@@ -5,6 +5,7 @@
 #include "cs_ekf_shim.h"
 
 #include <Eigen/Core>
+#include <cmath>
 
 namespace {
 
@@ -106,62 +107,94 @@ extern "C" void cs_ekf_shim_innovation(const double *P, uint32_t stride, uint32_
     out(0, 1) = out(1, 0) = 0.5 * (s(0, 1) + s(1, 0));
 }
 
-extern "C" int cs_ekf_shim_update(double *x, double *P, uint32_t dim, uint32_t stride, uint32_t j, const double Hx[6],
-                                  const double Hm[4], const double R[4], const double nu[2], double *work) noexcept {
+namespace {
+
+// Kalman update over the NC state rows that H touches (rows[]: the pose's three, and a landmark's two
+// when NC == 5), in Joseph form: P+ = (I - K H) P (I - K H)^T + K R K^T. With C = P H^T (n x 2) and
+// S = H P H^T + R this is, exactly and for any gain K, P - K C^T - C K^T + K S K^T = P - K C^T - D K^T
+// with D = C - K S: four products per element instead of forming I - K H, and, unlike P - K S K^T, an
+// error in K (S^-1 rounded) changes P+ only to second order. Only the lower triangle is written. S is
+// factorised (2x2 LDL^T); when it is not positive definite, or when a variance of P+ would come out
+// negative or not finite, nothing is changed and a negative status is returned.
+template <int NC>
+int joseph_update(double *x, double *P, uint32_t dim, uint32_t stride, const Eigen::Index rows[NC],
+                  const Eigen::Matrix<double, 2, NC, Eigen::RowMajor> &h, const double R[4], const double nu[2],
+                  double *work) noexcept {
     PMap p = map_p(P, dim, stride);
     const Eigen::Index n = dim;
-    Eigen::Index rows[5];
-    h_rows(j, rows);
-    // C = the five symmetric columns H touches (n x 5). S comes from its rows 0..2, j, j+1; then
-    // PHt = C H^T overwrites columns 0..1 and K = PHt S^-1 columns 2..3, row by row.
-    WorkMap cols(work, n, 5);
-    for (int k = 0; k < 5; ++k) {
+    // Columns 0..NC-1: the symmetric columns H touches; then row by row PHt over columns 0..1, K over
+    // 2..3 and D over 4..5 (row i of each depends only on row i of the columns before).
+    WorkMap cols(work, n, 6);
+    for (int k = 0; k < NC; ++k) {
         sym_col(p, n, rows[k], cols.col(k));
     }
-    const Mat25 h = h_full(Hx, Hm);
-    Mat2 s;
-    {
-        Eigen::Matrix<double, 5, 5> b;
-        for (int r = 0; r < 5; ++r) {
-            for (int c = 0; c < 5; ++c) {
-                b(r, c) = cols(rows[r], c);
-            }
+    Eigen::Matrix<double, NC, NC> b;
+    for (int r = 0; r < NC; ++r) {
+        for (int c = 0; c < NC; ++c) {
+            b(r, c) = cols(rows[r], c);
         }
-        s = h.lazyProduct(b).lazyProduct(h.transpose()) + Eigen::Map<const Mat2>(R);
-        s(0, 1) = s(1, 0) = 0.5 * (s(0, 1) + s(1, 0));
     }
-    const double det = s(0, 0) * s(1, 1) - s(0, 1) * s(1, 0);
-    if (!(det > 0.0) || !(s(0, 0) > 0.0)) {
-        return -1;
+    Mat2 s = h.lazyProduct(b).lazyProduct(h.transpose()) + Eigen::Map<const Mat2>(R);
+    s(0, 1) = s(1, 0) = 0.5 * (s(0, 1) + s(1, 0));
+    // LDL^T of S (no square root): S = [1 0; l 1] diag(d0, d1) [1 l; 0 1], and S^-1 from it.
+    const double d0 = s(0, 0);
+    if (!(d0 > 0.0) || !std::isfinite(d0)) {
+        return CS_EKF_SHIM_E_FACTOR;
+    }
+    const double l = s(1, 0) / d0, d1 = s(1, 1) - l * s(1, 0);
+    if (!(d1 > 0.0) || !std::isfinite(d1)) {
+        return CS_EKF_SHIM_E_FACTOR;
     }
     Mat2 si;
-    si << s(1, 1) / det, -s(0, 1) / det, -s(1, 0) / det, s(0, 0) / det;
-    // PHt row by row into columns 0..1 of C's storage (row i of PHt depends only on row i of C).
+    si(1, 1) = 1.0 / d1;
+    si(0, 1) = si(1, 0) = -l * si(1, 1);
+    si(0, 0) = 1.0 / d0 + l * l * si(1, 1);
     for (Eigen::Index i = 0; i < n; ++i) {
-        const Eigen::Matrix<double, 1, 5> ci = cols.row(i);
-        const Eigen::Matrix<double, 1, 2> v = ci.lazyProduct(h.transpose());
-        cols(i, 0) = v(0);
-        cols(i, 1) = v(1);
-    }
-    // K = PHt S^-1 into columns 2..3.
-    for (Eigen::Index i = 0; i < n; ++i) {
-        const Eigen::Matrix<double, 1, 2> v(cols(i, 0), cols(i, 1));
-        const Eigen::Matrix<double, 1, 2> k = v.lazyProduct(si);
+        const Eigen::Matrix<double, 1, NC> ci = cols.row(i).template head<NC>();
+        const Eigen::Matrix<double, 1, 2> c = ci.lazyProduct(h.transpose());
+        const Eigen::Matrix<double, 1, 2> k = c.lazyProduct(si);
+        const Eigen::Matrix<double, 1, 2> d = c - k.lazyProduct(s);
+        cols(i, 0) = c(0);
+        cols(i, 1) = c(1);
         cols(i, 2) = k(0);
         cols(i, 3) = k(1);
+        cols(i, 4) = d(0);
+        cols(i, 5) = d(1);
+    }
+    // Every variance of P+ first: a factorisation that went wrong shows here, before anything changed.
+    for (Eigen::Index i = 0; i < n; ++i) {
+        const double v = p(i, i) - cols(i, 2) * cols(i, 0) - cols(i, 3) * cols(i, 1) - cols(i, 4) * cols(i, 2) -
+                         cols(i, 5) * cols(i, 3);
+        if (!(v >= 0.0) || !std::isfinite(v)) {
+            return CS_EKF_SHIM_E_VARIANCE;
+        }
     }
     const Eigen::Map<const Eigen::Vector2d> innov(nu);
     Eigen::Map<Eigen::VectorXd> xs(x, n);
     xs.noalias() += cols.middleCols<2>(2).lazyProduct(innov);
-    // Lower triangle: P[i, 0..i] -= K[i] PHt[0..i]^T.
+    // Lower triangle: P[i, 0..i] -= K[i] C[0..i]^T + D[i] K[0..i]^T.
     for (Eigen::Index i = 0; i < n; ++i) {
         const Eigen::Matrix<double, 1, 2> ki(cols(i, 2), cols(i, 3));
+        const Eigen::Matrix<double, 1, 2> di(cols(i, 4), cols(i, 5));
         p.row(i).head(i + 1).noalias() -= ki.lazyProduct(cols.leftCols<2>().topRows(i + 1).transpose());
-        if (p(i, i) < 1e-12) {
-            p(i, i) = 1e-12;  // numerical floor: a variance never becomes zero or negative
-        }
+        p.row(i).head(i + 1).noalias() -= di.lazyProduct(cols.middleCols<2>(2).topRows(i + 1).transpose());
     }
     return 0;
+}
+
+}  // namespace
+
+extern "C" int cs_ekf_shim_update(double *x, double *P, uint32_t dim, uint32_t stride, uint32_t j, const double Hx[6],
+                                  const double Hm[4], const double R[4], const double nu[2], double *work) noexcept {
+    Eigen::Index rows[5];
+    h_rows(j, rows);
+    return joseph_update<5>(x, P, dim, stride, rows, h_full(Hx, Hm), R, nu, work);
+}
+
+extern "C" int cs_ekf_shim_update_pose(double *x, double *P, uint32_t dim, uint32_t stride, const double Hx[6],
+                                       const double R[4], const double nu[2], double *work) noexcept {
+    const Eigen::Index rows[3] = {0, 1, 2};
+    return joseph_update<3>(x, P, dim, stride, rows, Eigen::Map<const Mat23>(Hx), R, nu, work);
 }
 
 extern "C" void cs_ekf_shim_augment(double *x, double *P, uint32_t dim, uint32_t stride, const double Gx[6],

@@ -413,6 +413,13 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
     for (uint32_t k = 0; k < n_obs; k++) {
         if (sc->fate[k] == CS_OBS_MATCHED) {
             uint32_t slot = sc->assign[k];
+            const cs_lm_t *seen = lm_get(fs, pt, slot);
+            if (seen != NULL && (seen->flags & CS_LM_FIXED)) {
+                /* Localisation: the adopted map is not moved (and its blocks stay shared). */
+                fs->hit_mark[slot] = mark;
+                slam->counters.associations++;
+                continue;
+            }
             cs_lm_t *lm = lm_write(fs, pt, slot);
             if (lm == NULL) {
                 slam->counters.numeric_failures++;
@@ -465,7 +472,7 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
             continue;
         }
         const cs_lm_t *lm = lm_get(fs, pt, slot);
-        if (lm == NULL || !cs_vis_test(&vis, lm->mx_m, lm->my_m)) {
+        if (lm == NULL || (lm->flags & CS_LM_FIXED) || !cs_vis_test(&vis, lm->mx_m, lm->my_m)) {
             continue;
         }
         cs_lm_t *w = lm_write(fs, pt, slot);
@@ -659,4 +666,91 @@ bool cs_fs_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out) {
     out->n_obs = lm->n_obs;
     out->confirmed = (lm->flags & CS_LM_CONFIRMED) != 0;
     return true;
+}
+
+cs_pose_t cs_fs_best_pose(const cs_slam_t *slam) {
+    const cs_fastslam_t *fs = &slam->u.fs;
+    return live_c(fs)[fs->best].pose;
+}
+
+/* Adoption, step 1: every particle's map emptied, and every slot not kept freed. keep_mark marks in
+ * hit_mark the slots that stay. */
+static void adopt_clear(cs_slam_t *slam, const cs_map_lm_t *lms, uint32_t n, uint32_t keep_mark) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    cs_slots_t *sl = &fs->slots;
+    cs_particle_t *pt = live(fs);
+    for (uint32_t i = 0; i < fs->n_particles; i++) {
+        for (uint32_t b = 0; b < fs->hi_block; b++) {
+            block_release(fs, pt[i].block[b]);
+            pt[i].block[b] = CS_SLOT_NONE;
+        }
+    }
+    for (uint32_t i = 0; i < n; i++) {
+        if (lms[i].slot < CS_MAX_LANDMARKS && sl->used[lms[i].slot] && sl->gen[lms[i].slot] == lms[i].gen) {
+            fs->hit_mark[lms[i].slot] = keep_mark;
+        }
+    }
+    for (uint32_t s = 0; s < CS_MAX_LANDMARKS; s++) {
+        sl->gc_queued[s] = 0;
+        if (sl->used[s] && fs->hit_mark[s] != keep_mark) {
+            slot_free(slam, s);
+        }
+    }
+    sl->gc_n = 0;
+}
+
+void cs_fs_adopt(cs_slam_t *slam, const cs_pose_estimate_t *pose, const cs_map_lm_t *lms, uint32_t n, bool fix) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    cs_particle_t *pt = live(fs);
+    if (++fs->mark_counter == 0) {
+        for (uint32_t i = 0; i < CS_MAX_LANDMARKS; i++) {
+            fs->hit_mark[i] = 0;
+        }
+        fs->mark_counter = 1;
+    }
+    uint32_t keep = fs->mark_counter;
+    adopt_clear(slam, lms, n, keep);
+    /* Particle 0 gets the map; the others share its blocks (copy-on-write keeps them apart later). */
+    for (uint32_t i = 0; i < n; i++) {
+        uint32_t slot = lms[i].slot;
+        bool kept = slot < CS_MAX_LANDMARKS && fs->hit_mark[slot] == keep && fs->slots.used[slot];
+        if (!kept) {
+            slot = slot_alloc(fs);
+            if (slot == CS_SLOT_NONE) {
+                slam->counters.landmark_capacity_overflow++;
+                continue;
+            }
+            fs->hit_mark[slot] = keep;
+            cs_grid_insert(&fs->grid, slot, lms[i].lm.mx_m, lms[i].lm.my_m);
+        } else {
+            cs_grid_move(&fs->grid, slot, lms[i].lm.mx_m, lms[i].lm.my_m);
+        }
+        cs_lm_t *lm = lm_write(fs, &pt[0], slot);
+        if (lm == NULL) {
+            slam->counters.numeric_failures++;
+            continue;
+        }
+        *lm = lms[i].lm;
+        lm->flags = (uint8_t)(CS_LM_ACTIVE | CS_LM_CONFIRMED | (fix ? CS_LM_FIXED : 0u));
+        lm->misses = 0;
+    }
+    double mu[3] = {pose->pose.x_m, pose->pose.y_m, pose->pose.yaw_rad};
+    double sig[3][3];
+    memcpy(sig, pose->cov, sizeof sig);
+    for (uint32_t i = 0; i < fs->n_particles; i++) {
+        if (i > 0) {
+            for (uint32_t b = 0; b < fs->hi_block; b++) {
+                pt[i].block[b] = pt[0].block[b];
+                if (pt[i].block[b] != CS_SLOT_NONE) {
+                    fs->refcount[pt[i].block[b]]++;
+                }
+            }
+        }
+        pt[i].pose = i == 0 ? pose->pose : sample_pose(&slam->rng, mu, sig);
+        pt[i].log_w = 0.0;
+        fs->weights[i] = 1.0 / (double)fs->n_particles;
+    }
+    fs->best = 0;
+    fs->neff = (double)fs->n_particles;
+    estimate(slam);
 }

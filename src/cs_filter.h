@@ -18,6 +18,21 @@ void cs_ekf_init(cs_slam_t *slam, cs_pose_t start);
 void cs_ekf_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *obs, uint32_t n_obs);
 bool cs_ekf_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out);
 
+/* Adoption of a corrected map (the lap-closure back-end's output): the filter's map becomes exactly
+ * lms[0..n) (a cone keeps its id when lms[i].slot still holds generation lms[i].gen, else it gets a
+ * fresh slot; every other landmark and tentative is dropped) and its pose the given estimate. With
+ * fix, the adopted cones are flagged CS_LM_FIXED: never moved, never removed for misses (localisation
+ * on the fixed map); new cones may still be founded where nothing is mapped. */
+void cs_fs_adopt(cs_slam_t *slam, const cs_pose_estimate_t *pose, const cs_map_lm_t *lms, uint32_t n, bool fix);
+void cs_ekf_adopt(cs_slam_t *slam, const cs_pose_estimate_t *pose, const cs_map_lm_t *lms, uint32_t n, bool fix);
+
+/* The filter seen by the back-end (cs_slam.c): the pose its map is consistent with (FastSLAM: the
+ * best particle's; EKF: the estimate), its spatial grid of landmark slots, a landmark by slot. */
+cs_pose_t cs_filter_map_pose(const cs_slam_t *slam);
+const cs_grid_t *cs_filter_grid(const cs_slam_t *slam);
+bool cs_filter_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out);
+cs_pose_t cs_fs_best_pose(const cs_slam_t *slam);
+
 #define CS_MAGIC 0x43534c4du /* "CSLM" */
 
 #endif

@@ -4,6 +4,7 @@
 
 #include <string.h>
 
+#include "backend/cs_be.h"
 #include "cs_assoc.h"
 #include "cs_calib.h"
 #include "cs_filter.h"
@@ -28,6 +29,15 @@ const char *cs_status_str(cs_status_t status) {
     return "unknown status";
 }
 
+const char *cs_mode_name(cs_mode_t mode) {
+    switch (mode) {
+    case CS_MODE_MAPPING: return "MAPPING";
+    case CS_MODE_CLOSING: return "CLOSING";
+    case CS_MODE_LOCALISING: return "LOCALISING";
+    }
+    return "invalid";
+}
+
 const char *cs_tag_name(cs_tag_t tag) {
     switch (tag) {
     case CS_TAG_UNKNOWN: return "unknown";
@@ -49,11 +59,23 @@ static bool ready(const cs_slam_t *slam) {
 }
 
 static uint32_t slot_capacity(const cs_slam_t *slam) {
-    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_LANDMARKS : (uint32_t)CS_MAX_LANDMARKS;
+    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS : (uint32_t)CS_MAX_LANDMARKS;
 }
 
 static bool landmark_at(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out) {
     return slam->algorithm == CS_ALGO_EKF ? cs_ekf_landmark(slam, slot, out) : cs_fs_landmark(slam, slot, out);
+}
+
+cs_pose_t cs_filter_map_pose(const cs_slam_t *slam) {
+    return slam->algorithm == CS_ALGO_EKF ? slam->estimate.pose : cs_fs_best_pose(slam);
+}
+
+const cs_grid_t *cs_filter_grid(const cs_slam_t *slam) {
+    return slam->algorithm == CS_ALGO_EKF ? &slam->u.ekf.grid : &slam->u.fs.grid;
+}
+
+bool cs_filter_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out) {
+    return slot < slot_capacity(slam) && landmark_at(slam, slot, out);
 }
 
 cs_status_t cs_slam_init(cs_slam_t *slam, cs_algorithm_t algorithm, const cs_params_t *params, cs_pose_t start,
@@ -89,6 +111,7 @@ cs_status_t cs_slam_init(cs_slam_t *slam, cs_algorithm_t algorithm, const cs_par
     } else {
         cs_fs_init(slam, start);
     }
+    cs_be_init(slam, start);
     slam->magic = CS_MAGIC;
     return CS_OK;
 }
@@ -173,6 +196,7 @@ cs_status_t cs_slam_add_frame(cs_slam_t *slam, const cs_frame_t *frame) {
     } else {
         cs_fs_update(slam, &motion, obs, n);
     }
+    cs_be_frame(slam, frame->stamp_us, &motion, obs, n);
     slam->estimate.stamp_us = frame->stamp_us;
     slam->counters.frames_accepted++;
     return CS_OK;
@@ -327,5 +351,16 @@ cs_status_t cs_slam_calibration(const cs_slam_t *slam, cs_calibration_t *out) {
     out->n_standstill = c->n_standstill;
     out->n_moving = c->n_moving;
     out->n_rejected = c->n_rejected;
+    return CS_OK;
+}
+
+cs_status_t cs_slam_backend_status(const cs_slam_t *slam, cs_backend_status_t *out) {
+    if (slam == NULL || out == NULL) {
+        return CS_E_ARG;
+    }
+    if (!ready(slam)) {
+        return CS_E_STATE;
+    }
+    *out = slam->be.status;
     return CS_OK;
 }

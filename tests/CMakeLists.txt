@@ -23,7 +23,11 @@ cs_add_test(test_sync)
 cs_add_test(test_assoc)
 cs_add_test(test_resample)
 cs_add_test(test_slam)
+cs_add_test(test_backend)
 target_link_libraries(test_slam PRIVATE cs_scene)
+# EKF SLAM: Joseph-form numerics, frozen landmarks beyond the joint state (1000 cones), map adoption.
+cs_add_test(test_ekf)
+target_link_libraries(test_ekf PRIVATE cs_scene)
 
 # Zero heap calls from init to the end of a long run (the sanitizers own the allocator: skip there).
 if(NOT CS_SANITIZE)
@@ -54,6 +58,12 @@ add_executable(ekf_probe ekf_probe.c)
 target_include_directories(ekf_probe PRIVATE ${PROJECT_SOURCE_DIR}/src)
 target_compile_options(ekf_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
 target_link_libraries(ekf_probe PRIVATE coneslam_core)
+
+# The back-end smoother driven from scipy (harness/tests/test_backend_reference.py runs it).
+add_executable(backend_probe backend_probe.c)
+target_include_directories(backend_probe PRIVATE ${PROJECT_SOURCE_DIR}/src)
+target_compile_options(backend_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+target_link_libraries(backend_probe PRIVATE coneslam_core)
 
 # ---- dds (firmware/cs_dds.c) ------------------------------------------------------------------------
 if(TARGET coneslam_dds)

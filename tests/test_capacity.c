@@ -17,7 +17,7 @@ static void run(cs_algorithm_t algo, uint32_t map_cap) {
     cs_scene_config_t cfg;
     cs_scene_default_config(&cfg);
     cfg.laps = 3.0;
-    cs_scene_build(&g_scene, &cfg); /* 63 cones: twice the FastSLAM map, four times the EKF's */
+    cs_scene_build(&g_scene, &cfg); /* 63 cones: twice the map's slots, four times the EKF's joint state */
     cs_params_t p;
     cs_scene_params(&g_scene, &p);
     CS_CHECK_EQ_INT(cs_slam_init(&g_slam, algo, &p, g_scene.start, 4), CS_OK);
@@ -29,6 +29,12 @@ static void run(cs_algorithm_t algo, uint32_t map_cap) {
     CS_CHECK(c->cones_over_capacity > 0);
     CS_CHECK(c->odom_ring_folded > 0);
     CS_CHECK(cs_slam_map_count(&g_slam) <= map_cap);
+    if (algo == CS_ALGO_EKF) {
+        /* The joint state stays within its capacity; the rest of the map is frozen outside it. */
+        CS_CHECK(g_slam.u.ekf.n_lm <= CS_EKF_MAX_LANDMARKS);
+        CS_CHECK(g_slam.u.ekf.n_frozen > 0);
+        CS_CHECK(g_slam.u.ekf.n_lm + g_slam.u.ekf.n_frozen <= CS_EKF_MAX_SLOTS);
+    }
     cs_pose_estimate_t e;
     CS_CHECK_EQ_INT(cs_slam_get_pose(&g_slam, &e), CS_OK);
     CS_CHECK(isfinite(e.pose.x_m) && isfinite(e.pose.y_m) && isfinite(e.pose.yaw_rad));
@@ -46,7 +52,7 @@ static void fastslam_overflow(void) {
 }
 
 static void ekf_overflow(void) {
-    run(CS_ALGO_EKF, CS_EKF_MAX_LANDMARKS);
+    run(CS_ALGO_EKF, CS_EKF_MAX_SLOTS); /* ids span the slots, joint and frozen */
 }
 
 CS_TEST_MAIN(CS_CASE(fastslam_overflow), CS_CASE(ekf_overflow))

@@ -86,6 +86,33 @@ typedef struct {
     /* --- EKF SLAM --- */
     uint32_t ekf_max_landmarks;      /* <= CS_EKF_MAX_LANDMARKS */
 
+    /* --- lap-closure back-end (src/backend/, docs/backend.md) --- */
+    uint32_t be_enabled;             /* 1: record keyframes, detect the lap closure, smooth, adopt the map */
+    double be_keyframe_dist_m;       /* a frame becomes a keyframe after this much driving ... */
+    double be_keyframe_turn_rad;     /* ... or this much turning since the last one */
+    double be_record_radius_m;       /* an observation is recorded against the nearest mapped cone this close */
+    double closure_start_travel_m;   /* > 0: the closure is the return to the start: stored cones first seen within this */
+    double closure_min_travel_m;     /* a stored cone takes part in a closure only if first seen this much driving ago */
+    double closure_local_travel_m;   /* the cones seen over this much recent driving form the local map */
+    uint32_t closure_min_matches;    /* cones the local map must share with the stored map */
+    double closure_drift_frac;       /* search window: this fraction of the driving between the two sightings ... */
+    double closure_min_window_m;     /* ... but at least this */
+    double closure_max_rot_rad;      /* heading drift searched, either way */
+    double closure_match_radius_m;   /* a local cone matches a stored one this close after the fit */
+    double closure_max_rms_m;        /* the matched cones' residual after the fit must be below this */
+    double closure_ambiguity_ratio;  /* refused when a rival shift (>= 1.5 m away) explains this fraction of the matches */
+    double be_resolve_travel_m;      /* after the closure, the whole record is solved again every this much driving */
+    double be_odom_var_scale;        /* between factors: the motion noise's variances times this */
+    uint32_t be_max_iterations;      /* Gauss-Newton (Levenberg-Marquardt) iterations per solve */
+    double be_work_per_frame;        /* multiply-adds the solver may spend per frame (its real-time slice) */
+    double be_huber_k;               /* range-bearing factors: Huber threshold in sigmas */
+    double be_gyro_bias_sigma_radps; /* prior sigmas of the calibration residuals the back-end estimates */
+    double be_curvature_sigma_radpm;
+    double be_speed_scale_sigma;
+    double be_slip_sigma_pmps2;
+    double be_merge_radius_m;        /* after the solve, cones of one colour this close are one cone */
+    uint32_t localise_after_closure; /* 1: the adopted map is fixed (localisation); 0: mapping goes on */
+
     /* --- map-update message --- */
     double map_update_threshold_m;   /* a landmark is reported UPDATED once it moved more than this */
 } cs_params_t;

@@ -65,6 +65,9 @@ double cs_slam_neff(const cs_slam_t *slam);
  * understeer gradient) with 1-sigma uncertainties. */
 CS_NODISCARD cs_status_t cs_slam_calibration(const cs_slam_t *slam, cs_calibration_t *out);
 
+/* The lap-closure back-end's mode, closure and last solve (see docs/backend.md). */
+CS_NODISCARD cs_status_t cs_slam_backend_status(const cs_slam_t *slam, cs_backend_status_t *out);
+
 #ifdef __cplusplus
 }
 #endif

@@ -109,6 +109,7 @@ typedef struct {
 
 #define CS_LM_ACTIVE 1u
 #define CS_LM_CONFIRMED 2u
+#define CS_LM_FIXED 4u /* adopted from the back-end in localisation mode: never moved or removed */
 
 typedef struct {
     cs_lm_t lm[CS_LM_BLOCK];
@@ -201,20 +202,30 @@ typedef struct {
 } cs_fastslam_t;
 
 typedef struct {
+    /* The joint state: the pose and at most ekf_max_landmarks landmarks. */
     uint32_t n_lm;
     double x[CS_EKF_DIM];
-    cs_lm_t meta[CS_EKF_MAX_LANDMARKS];      /* by state index; mean/cov fields unused */
     uint32_t slot_of[CS_EKF_MAX_LANDMARKS];  /* state index -> slot */
-    uint32_t index_of[CS_EKF_MAX_LANDMARKS]; /* slot -> state index or CS_SLOT_NONE */
-    uint32_t gen[CS_EKF_MAX_LANDMARKS];
-    uint32_t free_stack[CS_EKF_MAX_LANDMARKS];
+    /* Slots (landmark ids) span CS_EKF_MAX_SLOTS: a landmark is joint (index_of[slot] is its state index)
+     * or FROZEN (index_of[slot] == CS_SLOT_NONE, flags CS_LM_ACTIVE): kept outside the joint state with
+     * its mean and 2x2 marginal covariance in lm[slot], still associated through the grid, and its
+     * observations update the pose only. A free slot has flags 0. */
+    cs_lm_t lm[CS_EKF_MAX_SLOTS];             /* by slot: meta of every landmark; mean/cov of frozen ones */
+    uint32_t index_of[CS_EKF_MAX_SLOTS];      /* slot -> state index or CS_SLOT_NONE */
+    uint32_t gen[CS_EKF_MAX_SLOTS];
+    uint32_t seen_frame[CS_EKF_MAX_SLOTS];    /* frame counter when last associated (or entered) */
+    uint32_t hit_mark[CS_EKF_MAX_SLOTS];      /* == mark_counter: associated (or maybe seen) this frame */
+    double fej_m[CS_EKF_MAX_SLOTS][2];        /* first estimate of each landmark (the Jacobians' point, CS_EKF_FEJ) */
+    double prior_pose[3];                     /* this frame's predicted pose, before its updates (CS_EKF_FEJ) */
+    uint32_t free_stack[CS_EKF_MAX_SLOTS];
     uint32_t n_free;
+    uint32_t n_frozen;
+    uint32_t frame;                           /* frames updated since init */
     cs_grid_t grid;
     uint32_t cand[CS_MAX_CONES_PER_FRAME][CS_MAX_CANDIDATES];
     uint32_t n_cand[CS_MAX_CONES_PER_FRAME];
     uint32_t visible[CS_MAX_VISIBLE];
     uint32_t n_visible;
-    uint32_t hit_mark[CS_EKF_MAX_LANDMARKS];
     uint32_t mark_counter;
     /* Delayed initialisation: cones seen fewer than lm_confirm_obs times, each a 2x2 estimate from the
      * filter's pose, outside the joint state. */
@@ -225,6 +236,129 @@ typedef struct {
     double work[CS_EKF_DIM * 6];
     double P[CS_EKF_DIM * CS_EKF_DIM];  /* lower triangle is authoritative, row-major, stride CS_EKF_DIM */
 } cs_ekf_t;
+
+/* One cone of a corrected map (the back-end's output, handed to a filter to adopt): the slot and
+ * generation it had in the filter when the back-end last saw it (so its id survives when the slot
+ * still holds it), and its corrected mean, 2x2 covariance, observation count and colour votes. */
+typedef struct {
+    uint32_t slot;
+    uint32_t gen;
+    cs_lm_t lm;
+} cs_map_lm_t;
+
+/* ---- lap-closure back-end (src/backend/) ---------------------------------------------------- */
+
+/* Calibration residuals the smoother estimates: gyro bias (rad/s), curvature (rad/m), distance scale (1),
+ * wheel slip (1/(m/s^2): distance over-read per unit of kinetic-energy change). */
+#define CS_BE_CAL_N 4
+
+/* A keyframe: a pose variable of the smoother. */
+typedef struct {
+    cs_time_us_t stamp_us;
+    cs_pose_t fe_pose;     /* the front end's pose here (what the map it had then is consistent with) */
+    cs_pose_t pose;        /* the variable: initial guess fe_pose, then the solution */
+    cs_motion_t odo;       /* odometry from the previous keyframe to this one: the between factor */
+    double travel_m;       /* distance driven from the start to here */
+    double speed_mps;      /* the odometry's speed here (the slip factor's regressor is its change) */
+    uint32_t obs_first;    /* its range-bearing observations: obs[obs_first .. obs_first + n_obs) */
+    uint32_t n_obs;
+} cs_be_kf_t;
+
+/* A range-bearing factor's measurement: the detection as a point in its keyframe's frame (a detection
+ * of a frame between keyframes is carried there by the odometry since the keyframe), with its range
+ * and the direction it was measured in, in that frame (the axes of its noise ellipse). */
+typedef struct {
+    double x_m;
+    double y_m;
+    double range_m;
+    double bearing_rad;
+    uint32_t kf;
+    uint32_t lm;           /* the cone it was recorded against (re-association may change it) */
+    uint8_t tag;           /* the detection's colour */
+} cs_be_obs_t;
+
+/* A cone variable. */
+typedef struct {
+    double x_m;
+    double y_m;
+    uint32_t fe_id;        /* the front end's id of the landmark the observations were recorded against */
+    uint32_t first_kf;     /* keyframe of its first observation */
+    uint32_t last_kf;
+    uint32_t n_obs;
+    uint32_t n_total;      /* solution: observations of it and of the cones merged into it */
+    uint32_t merged_into;  /* CS_SLOT_NONE, or the cone a closure or the merge pass found it to be */
+    uint16_t votes[4];     /* colour votes of its observations: blue, yellow, orange, big orange */
+    double info[3];        /* solution: xx, xy, yy of its information from its own factors */
+} cs_be_lm_t;
+
+typedef enum {
+    CS_BE_IDLE = 0,        /* recording */
+    CS_BE_PREPARE,         /* order the variables, lay out the profile */
+    CS_BE_LINEARISE,       /* evaluate every factor at the current estimate, fill H and g */
+    CS_BE_FACTOR,          /* Cholesky of the damped H, a bounded number of rows per frame */
+    CS_BE_STEP,            /* solve, update, accept or reject the step */
+    CS_BE_REASSOCIATE,     /* move each detection to the solved cone it is nearest, if clearly nearer */
+    CS_BE_MERGE,           /* merge cones the solution put on top of each other */
+    CS_BE_DONE             /* solved: waiting to be adopted */
+} cs_be_phase_t;
+
+typedef struct {
+    /* record */
+    uint32_t n_kf;
+    uint32_t n_obs;
+    uint32_t n_lm;
+    cs_be_kf_t kf[CS_BE_MAX_KEYFRAMES];
+    cs_be_obs_t obs[CS_BE_MAX_OBS];
+    cs_be_lm_t lm[CS_BE_MAX_LANDMARKS];
+    uint32_t lm_of_slot[CS_MAX_LANDMARKS];   /* front-end slot -> record cone (CS_SLOT_NONE) ... */
+    uint32_t id_of_slot[CS_MAX_LANDMARKS];   /* ... valid while the slot still holds this id */
+    cs_motion_t pending;                     /* odometry since the last keyframe */
+    bool recording;
+    uint32_t close_countdown;                /* keyframes until the next closure search */
+    /* closure search scratch */
+    uint32_t local[CS_BE_CLOSE_LOCAL];
+    uint32_t stored[CS_BE_CLOSE_STORED];
+    uint32_t hyp_key[4096];
+    uint16_t hyp_count[4096];
+    uint32_t hyp_pairs[8 * CS_BE_CLOSE_LOCAL]; /* the refined hypotheses' matches */
+    uint32_t pair_local[CS_BE_CLOSE_LOCAL];  /* the accepted hypothesis: local cone i matches stored pair_stored[i] */
+    uint32_t pair_stored[CS_BE_CLOSE_LOCAL];
+    /* solver: variables in the elimination order, the profile (skyline) of H, its Cholesky factor */
+    uint32_t node_kf_n;                      /* nodes: keyframes 0..n_kf-1, then the solved cones */
+    uint32_t n_nodes;
+    uint32_t node_lm[CS_BE_MAX_LANDMARKS];   /* node n_kf + i -> cone */
+    uint32_t node_of_lm[CS_BE_MAX_LANDMARKS];
+    uint32_t order[CS_BE_MAX_KEYFRAMES + CS_BE_MAX_LANDMARKS];    /* position -> node */
+    uint32_t pos_of[CS_BE_MAX_KEYFRAMES + CS_BE_MAX_LANDMARKS];   /* node -> position */
+    uint32_t var_of[CS_BE_MAX_KEYFRAMES + CS_BE_MAX_LANDMARKS];   /* node -> first scalar variable */
+    uint32_t adj_start[CS_BE_MAX_KEYFRAMES + CS_BE_MAX_LANDMARKS + 1];
+    uint32_t adj[2 * (CS_BE_MAX_KEYFRAMES + CS_BE_MAX_OBS)];
+    uint32_t bfs_level[CS_BE_MAX_KEYFRAMES + CS_BE_MAX_LANDMARKS];
+    uint32_t n_var;
+    uint32_t first_col[3 * CS_BE_MAX_KEYFRAMES + 2 * CS_BE_MAX_LANDMARKS + CS_BE_CAL_N];
+    uint32_t row_ptr[3 * CS_BE_MAX_KEYFRAMES + 2 * CS_BE_MAX_LANDMARKS + CS_BE_CAL_N + 1];
+    double g[3 * CS_BE_MAX_KEYFRAMES + 2 * CS_BE_MAX_LANDMARKS + CS_BE_CAL_N];
+    double dx[3 * CS_BE_MAX_KEYFRAMES + 2 * CS_BE_MAX_LANDMARKS + CS_BE_CAL_N];
+    double h[CS_BE_PROFILE];
+    cs_pose_t saved_pose[CS_BE_MAX_KEYFRAMES]; /* the estimate before a step, for a rejected one */
+    double saved_lm[CS_BE_MAX_LANDMARKS][2];
+    double calib[CS_BE_CAL_N];
+    double saved_calib[CS_BE_CAL_N];
+    /* solver progress */
+    cs_be_phase_t phase;
+    uint32_t row_cursor;
+    uint32_t merge_rounds;
+    uint32_t merged_n;                       /* cones merged or detections moved in this round so far */
+    uint32_t cell_head[4096];                /* solved cones hashed by 2 m cell, for re-association */
+    uint32_t cell_next[CS_BE_MAX_LANDMARKS];
+    double lambda;
+    double cost;
+    cs_map_lm_t out[CS_BE_MAX_LANDMARKS];  /* the corrected map handed to the filter ... */
+    uint32_t out_lm[CS_BE_MAX_LANDMARKS];    /* ... and the record cone of each entry */
+    double lap_travel_m;                     /* driving from the stored cones' first sighting to the closure */
+    double next_solve_travel_m;              /* the record is solved again once the car has driven this far */
+    cs_backend_status_t status;
+} cs_be_t;
 
 /* What the map-update message last told the consumer about a slot. */
 typedef struct {
@@ -246,6 +380,7 @@ typedef struct {
     cs_pose_estimate_t estimate;
     uint32_t change_cursor;
     cs_reported_t reported[CS_MAX_LANDMARKS];
+    cs_be_t be;
     union {
         cs_fastslam_t fs;
         cs_ekf_t ekf;

@@ -153,4 +153,42 @@ typedef struct {
     uint32_t n_rejected;                                           /* glitches not learnt from */
 } cs_calibration_t;
 
+/* What the filter is doing with its map (the lap-closure back-end, src/backend/). */
+typedef enum {
+    CS_MODE_MAPPING = 0,    /* building the map; no lap closure accepted yet */
+    CS_MODE_CLOSING = 1,    /* a closure was accepted; the back-end is smoothing the lap (a bounded slice per frame) */
+    CS_MODE_LOCALISING = 2  /* the corrected map was adopted: the pose is tracked against it */
+} cs_mode_t;
+
+const char *cs_mode_name(cs_mode_t mode);
+
+/* The back-end's record and its last solve. */
+typedef struct {
+    cs_mode_t mode;
+    uint32_t closures_accepted;
+    uint32_t closures_rejected;      /* candidates that failed verification (too few matches, ambiguous, residuals) */
+    cs_time_us_t closure_stamp_us;   /* frame of the accepted closure (0: none) */
+    cs_time_us_t adopted_stamp_us;   /* frame at which the corrected map was adopted (0: not yet) */
+    uint32_t closure_matches;        /* cones matched between the returning car and the stored map */
+    double closure_shift_m;          /* drift the closure found: translation ... */
+    double closure_rot_rad;          /* ... and rotation of the recent map onto the stored one */
+    double closure_rms_m;            /* residual of the matched cones after that fit */
+    uint32_t keyframes;              /* poses in the record */
+    uint32_t landmarks;              /* cones in the record */
+    uint32_t observations;           /* range-bearing factors in the record */
+    uint32_t iterations;             /* Gauss-Newton iterations of the last solve */
+    uint32_t slices;                 /* frames the last solve was spread over */
+    double cost_initial;             /* robust cost before and after the last solve */
+    double cost_final;
+    double max_correction_m;         /* largest move of a keyframe by the last solve */
+    uint64_t record_overflow;        /* keyframes, observations or landmarks not recorded for lack of room */
+    uint64_t frames_not_recorded;    /* frames whose detections were not recorded (a solve was running) */
+    uint32_t adoptions;              /* solved maps handed to the filter (the closure's, then one per lap) */
+    uint64_t numeric_failures;       /* solves abandoned: factorisation failed or profile over capacity */
+    double calib_gyro_bias_radps;    /* calibration residuals the back-end estimated on top of the online ones */
+    double calib_curvature_radpm;
+    double calib_speed_scale;
+    double calib_slip_pmps2;         /* distance over-read per m/s^2 of acceleration (wheel slip) */
+} cs_backend_status_t;
+
 #endif

@@ -1,0 +1,272 @@
+/* The lap-closure back-end: each factor's Jacobian against numerical differentiation, the profile
+ * Cholesky against a dense solve, and the smoother recovering a known lap (poses, cones and a
+ * calibration error) from a drifted initial guess, in bounded slices, with the same bits whatever
+ * the slice size. */
+#include <stdlib.h>
+
+#include "backend/cs_be.h"
+#include "backend/cs_sky.h"
+#include "coneslam/cs_slam.h"
+#include "cs_math.h"
+#include "cs_motion.h"
+#include "cs_test.h"
+
+static cs_slam_t g_slam;
+
+static double urand(uint64_t *s) {
+    *s = *s * 6364136223846793005ull + 1442695040888963407ull;
+    return (double)(*s >> 11) / 9007199254740992.0;
+}
+
+static void factor_jacobians_match_numerical(void) {
+    uint64_t seed = 7;
+    for (int trial = 0; trial < 20; trial++) {
+        cs_pose_t xi = {urand(&seed) * 10 - 5, urand(&seed) * 10 - 5, urand(&seed) * 6 - 3};
+        cs_pose_t xj = {xi.x_m + urand(&seed) * 2, xi.y_m + urand(&seed) * 2, xi.yaw_rad + urand(&seed) - 0.5};
+        cs_motion_t z;
+        cs_motion_identity(&z);
+        z.dx_m = 1.1, z.dy_m = 0.2, z.dyaw_rad = 0.3, z.dist_m = 1.2, z.dt_s = 0.1;
+        double cal[CS_BE_CAL_N] = {0.01, -0.002, 0.03, 0.004}, e[3], ji[3][3], jj[3][3], jc[3][CS_BE_CAL_N];
+        const double dke = 7.5;
+        cs_be_between(&xi, &xj, &z, dke, cal, e, ji, jj, jc);
+        const double h = 1e-6;
+        for (int c = 0; c < 6 + CS_BE_CAL_N; c++) {
+            cs_pose_t a = xi, b = xj;
+            double ca[CS_BE_CAL_N], ep[3], em[3], t1[3][3], t2[3][3], t3[3][CS_BE_CAL_N];
+            memcpy(ca, cal, sizeof ca);
+            double *v = c < 3 ? (c == 0 ? &a.x_m : c == 1 ? &a.y_m : &a.yaw_rad)
+                              : c < 6 ? (c == 3 ? &b.x_m : c == 4 ? &b.y_m : &b.yaw_rad) : &ca[c - 6];
+            double v0 = *v;
+            *v = v0 + h;
+            cs_be_between(&a, &b, &z, dke, ca, ep, t1, t2, t3);
+            *v = v0 - h;
+            cs_be_between(&a, &b, &z, dke, ca, em, t1, t2, t3);
+            for (int r = 0; r < 3; r++) {
+                double num = (ep[r] - em[r]) / (2 * h);
+                double ana = c < 3 ? ji[r][c] : c < 6 ? jj[r][c - 3] : jc[r][c - 6];
+                CS_CHECK_NEAR(ana, num, 1e-6);
+            }
+        }
+        cs_be_obs_t o = {3.0, 1.0, 3.1623, 0.3218, 0, 0, 0};
+        double mx = xi.x_m + 4, my = xi.y_m - 2, e2[2], jx[2][3], jm[2][2];
+        cs_be_rangebearing(&xi, mx, my, &o, e2, jx, jm);
+        for (int c = 0; c < 5; c++) {
+            cs_pose_t a = xi;
+            double m[2] = {mx, my}, ep[2], em[2], t1[2][3], t2[2][2];
+            double *v = c == 0 ? &a.x_m : c == 1 ? &a.y_m : c == 2 ? &a.yaw_rad : &m[c - 3];
+            double v0 = *v;
+            *v = v0 + h;
+            cs_be_rangebearing(&a, m[0], m[1], &o, ep, t1, t2);
+            *v = v0 - h;
+            cs_be_rangebearing(&a, m[0], m[1], &o, em, t1, t2);
+            for (int r = 0; r < 2; r++) {
+                double ana = c < 3 ? jx[r][c] : jm[r][c - 3];
+                CS_CHECK_NEAR(ana, (ep[r] - em[r]) / (2 * h), 1e-6);
+            }
+        }
+    }
+}
+
+/* A random SPD matrix with a band and a corner block (a ring): profile solve vs dense elimination. */
+#define SKY_N 60
+static void profile_cholesky_matches_dense_solve(void) {
+    static double a[SKY_N][SKY_N], h[SKY_N * SKY_N], b[SKY_N], x[SKY_N];
+    static uint32_t fc[SKY_N], rp[SKY_N + 1];
+    uint64_t seed = 3;
+    memset(a, 0, sizeof a);
+    for (int i = 0; i < SKY_N; i++) {
+        for (int j = 0; j <= i; j++) {
+            bool nz = i - j <= 4 || (i >= SKY_N - 5 && j < 5);
+            if (nz) {
+                a[i][j] = a[j][i] = urand(&seed) - 0.5;
+            }
+        }
+        a[i][i] = 10.0 + urand(&seed);
+        b[i] = urand(&seed) - 0.5;
+    }
+    for (int i = 0; i < SKY_N; i++) {
+        fc[i] = (uint32_t)i;
+        for (int j = 0; j < i; j++) {
+            if (a[i][j] != 0.0) {
+                fc[i] = (uint32_t)j;
+                break;
+            }
+        }
+    }
+    uint32_t n = cs_sky_layout(SKY_N, fc, rp, SKY_N * SKY_N);
+    CS_CHECK(n > 0);
+    for (uint32_t i = 0; i < SKY_N; i++) {
+        for (uint32_t j = fc[i]; j <= i; j++) {
+            *cs_sky_at(h, rp, fc, i, j) = a[i][j];
+        }
+    }
+    uint32_t cursor = 0;
+    double work = 0.0;
+    int calls = 0;
+    cs_status_t st;
+    do {
+        st = cs_sky_factor(h, rp, fc, SKY_N, &cursor, 50.0, &work); /* tiny slices */
+        calls++;
+    } while (st == CS_E_FULL && calls < 10000);
+    CS_CHECK_EQ_INT(st, CS_OK);
+    CS_CHECK(calls > 5);
+    memcpy(x, b, sizeof x);
+    cs_sky_solve(h, rp, fc, SKY_N, x);
+    for (int i = 0; i < SKY_N; i++) {
+        double r = -b[i];
+        for (int j = 0; j < SKY_N; j++) {
+            r += a[i][j] * x[j];
+        }
+        CS_CHECK_NEAR(r, 0.0, 1e-12);
+    }
+    /* Not positive definite: a status, not a NaN. */
+    *cs_sky_at(h, rp, fc, 0, 0) = -1.0;
+    cursor = 0;
+    CS_CHECK_EQ_INT(cs_sky_factor(h, rp, fc, SKY_N, &cursor, 1e9, &work), CS_E_NUMERIC);
+}
+
+/* ---- a known lap --------------------------------------------------------------------------- */
+
+#define LAP_KF 240
+#define LAP_CONES 80
+#define LAP_R 30.0
+
+static cs_pose_t lap_truth(uint32_t k) {
+    double a = 2.0 * 3.14159265358979323846 * (double)k / LAP_KF;
+    cs_pose_t p = {LAP_R * cs_cos(a), LAP_R * cs_sin(a), cs_wrap_pi(a + 1.5707963267948966)};
+    return p;
+}
+
+static void cone_truth(uint32_t i, double *x, double *y) {
+    double a = 2.0 * 3.14159265358979323846 * (double)(i / 2) / (LAP_CONES / 2);
+    double r = (i % 2) ? LAP_R + 2.0 : LAP_R - 2.0;
+    *x = r * cs_cos(a);
+    *y = r * cs_sin(a);
+}
+
+/* Fills the record of 1.2 laps (the last 0.2 re-observing the first cones) with exact detections and
+ * odometry whose yaw carries a gyro bias; the initial guess is the dead reckoning. */
+static void build_lap(cs_slam_t *slam, double gyro_bias_radps) {
+    cs_params_t p;
+    cs_params_default(&p);
+    p.be_enabled = 0; /* the test drives the back-end itself */
+    CS_CHECK_EQ_INT(cs_slam_init(slam, CS_ALGO_EKF, &p, lap_truth(0), 1), CS_OK);
+    slam->params.be_enabled = 1;
+    cs_be_t *be = &slam->be;
+    uint32_t n_kf = LAP_KF + LAP_KF / 5;
+    be->n_kf = 0;
+    be->n_obs = 0;
+    be->n_lm = LAP_CONES;
+    for (uint32_t i = 0; i < LAP_CONES; i++) {
+        memset(&be->lm[i], 0, sizeof be->lm[i]);
+        be->lm[i].merged_into = CS_SLOT_NONE;
+        be->lm[i].fe_id = i;
+        be->lm[i].votes[i % 2] = 1;
+    }
+    cs_pose_t dr = lap_truth(0);
+    for (uint32_t k = 0; k < n_kf; k++) {
+        cs_be_kf_t *kf = &be->kf[be->n_kf++];
+        memset(kf, 0, sizeof *kf);
+        cs_pose_t t = lap_truth(k);
+        cs_motion_identity(&kf->odo);
+        if (k > 0) {
+            cs_pose_t tp = lap_truth(k - 1);
+            double s, c;
+            cs_sincos(tp.yaw_rad, &s, &c);
+            double dx = t.x_m - tp.x_m, dy = t.y_m - tp.y_m;
+            kf->odo.dx_m = c * dx + s * dy;
+            kf->odo.dy_m = -s * dx + c * dy;
+            kf->odo.dt_s = 0.1;
+            kf->odo.dyaw_rad = cs_wrap_pi(t.yaw_rad - tp.yaw_rad) + gyro_bias_radps * kf->odo.dt_s;
+            kf->odo.dist_m = cs_sqrt(dx * dx + dy * dy);
+            kf->odo.turn_rad = fabs(kf->odo.dyaw_rad);
+            dr = cs_pose_apply(dr, &kf->odo);
+        }
+        kf->fe_pose = k == 0 ? t : dr;
+        kf->pose = kf->fe_pose;
+        kf->travel_m = k * 0.785;
+        kf->obs_first = be->n_obs;
+        for (uint32_t i = 0; i < LAP_CONES; i++) {
+            double cx, cy;
+            cone_truth(i, &cx, &cy);
+            double s, c;
+            cs_sincos(t.yaw_rad, &s, &c);
+            double ox = c * (cx - t.x_m) + s * (cy - t.y_m), oy = -s * (cx - t.x_m) + c * (cy - t.y_m);
+            if (ox < 0.5 || ox * ox + oy * oy > 15.0 * 15.0) {
+                continue;
+            }
+            cs_be_obs_t *o = &be->obs[be->n_obs++];
+            o->x_m = ox, o->y_m = oy, o->range_m = cs_sqrt(ox * ox + oy * oy), o->kf = k, o->lm = i;
+            o->bearing_rad = cs_atan2(oy, ox);
+            kf->n_obs++;
+            if (be->lm[i].n_obs++ == 0) {
+                be->lm[i].first_kf = k;
+                /* The cone where dead reckoning puts it. */
+                cs_sincos(kf->pose.yaw_rad, &s, &c);
+                be->lm[i].x_m = kf->pose.x_m + c * ox - s * oy;
+                be->lm[i].y_m = kf->pose.y_m + s * ox + c * oy;
+            }
+            be->lm[i].last_kf = k;
+        }
+    }
+    be->phase = CS_BE_PREPARE;
+    be->merge_rounds = 0;
+    be->status.mode = CS_MODE_CLOSING;
+}
+
+static uint32_t solve_to_end(cs_slam_t *slam, double work_per_frame) {
+    slam->params.be_work_per_frame = work_per_frame;
+    slam->params.be_max_iterations = 30;
+    uint32_t slices = 0;
+    while (!cs_be_solve_slice(slam) && slam->be.phase != CS_BE_IDLE && slices < 100000) {
+        slices++;
+    }
+    return slices;
+}
+
+static void smoother_recovers_a_known_lap(void) {
+    const double bias = 0.004;
+    build_lap(&g_slam, bias);
+    double drift_x = g_slam.be.kf[LAP_KF].pose.x_m - lap_truth(LAP_KF).x_m;
+    double drift_y = g_slam.be.kf[LAP_KF].pose.y_m - lap_truth(LAP_KF).y_m;
+    CS_CHECK(drift_x * drift_x + drift_y * drift_y > 1.0); /* the guess is metres off */
+    (void)solve_to_end(&g_slam, 1e12);
+    CS_CHECK_EQ_INT(g_slam.be.phase, CS_BE_DONE);
+    double max_err = 0.0;
+    for (uint32_t k = 0; k < g_slam.be.n_kf; k++) {
+        cs_pose_t t = lap_truth(k), x = g_slam.be.kf[k].pose;
+        double e = cs_sqrt((t.x_m - x.x_m) * (t.x_m - x.x_m) + (t.y_m - x.y_m) * (t.y_m - x.y_m));
+        max_err = e > max_err ? e : max_err;
+    }
+    printf("  lap: %u keyframes, %u cones, %u observations, %u iterations, max pose error %.2e m, bias %.6f\n",
+           g_slam.be.n_kf, g_slam.be.n_lm, g_slam.be.n_obs, g_slam.be.status.iterations, max_err, g_slam.be.calib[0]);
+    CS_CHECK(max_err < 1e-3);
+    /* At constant speed a gyro bias and a curvature error turn the car alike: their sum is what the
+     * data fixes (0.1 s and 0.785 m per keyframe). */
+    CS_CHECK_NEAR(g_slam.be.calib[0] * 0.1 - g_slam.be.calib[1] * 0.785, bias * 0.1, 1e-6);
+    for (uint32_t i = 0; i < LAP_CONES; i++) {
+        double cx, cy;
+        cone_truth(i, &cx, &cy);
+        CS_CHECK_NEAR(g_slam.be.lm[i].x_m, cx, 1e-3);
+        CS_CHECK_NEAR(g_slam.be.lm[i].y_m, cy, 1e-3);
+    }
+}
+
+static void slices_give_the_same_bits(void) {
+    static cs_pose_t one[LAP_KF * 2];
+    build_lap(&g_slam, 0.002);
+    uint32_t s1 = solve_to_end(&g_slam, 1e12);
+    for (uint32_t k = 0; k < g_slam.be.n_kf; k++) {
+        one[k] = g_slam.be.kf[k].pose;
+    }
+    build_lap(&g_slam, 0.002);
+    uint32_t s2 = solve_to_end(&g_slam, 2e4);
+    printf("  slices: %u at an unbounded budget, %u at 2e4 multiply-adds\n", s1 + 1, s2 + 1);
+    CS_CHECK(s2 > 10 * (s1 + 1));
+    for (uint32_t k = 0; k < g_slam.be.n_kf; k++) {
+        CS_CHECK(memcmp(&one[k], &g_slam.be.kf[k].pose, sizeof one[k]) == 0);
+    }
+}
+
+CS_TEST_MAIN(CS_CASE(factor_jacobians_match_numerical), CS_CASE(profile_cholesky_matches_dense_solve),
+             CS_CASE(smoother_recovers_a_known_lap), CS_CASE(slices_give_the_same_bits))
