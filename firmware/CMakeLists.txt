@@ -35,6 +35,13 @@ target_compile_options(socketcan_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
 target_link_libraries(socketcan_probe PRIVATE coneslam_socketcan coneslam_fw)
 set_target_properties(socketcan_probe PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/tests)
 
+# The map-changes probe harness/tests/test_map_updates.py drives (a build target, not a ctest): the live
+# node's drain of cs_slam_changes through a replayed lap closure.
+add_executable(changes_probe ${PROJECT_SOURCE_DIR}/tests/changes_probe.c)
+target_compile_options(changes_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+target_link_libraries(changes_probe PRIVATE coneslam_fw)
+set_target_properties(changes_probe PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/tests)
+
 # ---- dds: Cyclone DDS adapter (cs_dds.{h,c}) and the C types generated from firmware/idl/ -----------
 # The types are generated at build time by the host's idlc (also when cross-compiling: the generated C
 # uses offsetof, so it is the same for every target) with -t: no type information in the descriptors,

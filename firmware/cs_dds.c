@@ -756,6 +756,19 @@ void cs_dds_status_fill(cs_dds_status_t *st, const cs_slam_t *slam, const cs_dds
         st->odom_rejected = c->odom_rejected_stale + c->odom_rejected_input;
         st->cones_frames_accepted = c->frames_accepted;
         st->cones_rejected_core = c->frames_rejected_stale + c->frames_rejected_future + c->frames_rejected_no_odom;
+        cs_backend_status_t b;
+        if (cs_slam_backend_status(slam, &b) == CS_OK) {
+            st->backend_mode = b.mode;
+            st->closures_accepted = b.closures_accepted;
+            st->closures_rejected = b.closures_rejected;
+            st->closure_stamp_us = b.closure_stamp_us;
+            st->closure_matches = b.closure_matches;
+            st->closure_shift_m = b.closure_shift_m;
+            st->closure_rot_rad = b.closure_rot_rad;
+            st->closure_rms_m = b.closure_rms_m;
+            st->adoptions = b.adoptions;
+            st->adopted_stamp_us = b.adopted_stamp_us;
+        }
     }
     if (dds != NULL) {
         st->cones_samples = dds->samples;
@@ -813,5 +826,15 @@ cs_status_t cs_dds_publish_status(cs_dds_t *d, const cs_dds_status_t *s) {
     m->cones_rejected_future = s->cones_rejected_future;
     m->cones_rejected_core = s->cones_rejected_core;
     m->faults = s->faults;
+    m->backend_mode = (uint8_t)s->backend_mode;
+    m->closures_accepted = s->closures_accepted;
+    m->closures_rejected = s->closures_rejected;
+    m->closure_stamp_us = s->closure_stamp_us;
+    m->closure_matches = s->closure_matches;
+    m->closure_shift_m = s->closure_shift_m;
+    m->closure_rot_rad = s->closure_rot_rad;
+    m->closure_rms_m = s->closure_rms_m;
+    m->adoptions = s->adoptions;
+    m->adopted_stamp_us = s->adopted_stamp_us;
     return write_msg(d, d->wr_status, m, &d->counters.statuses_published);
 }

@@ -30,6 +30,8 @@
  *                                                            without building a backlog of stale frames
  *   map          reliable     transient-local  keep-last 1  the whole map, so a late joiner (planner
  *                                                            restart, rviz) gets the current map at once
+ *                                                            (the node also republishes it right after
+ *                                                            the back-end adopts a corrected map)
  *   map_updates  reliable     volatile         keep-last 64 deltas must not be lost, but a reader that falls
  *                                                            64 messages behind loses the oldest rather
  *                                                            than blocking the writer; a late joiner reads
@@ -160,6 +162,12 @@ typedef enum {
     CS_DDS_MODE_LOCALISATION = coneslam_msgs_msg_Status_Constants_MODE_LOCALISATION,
     CS_DDS_MODE_REPLAY = coneslam_msgs_msg_Status_Constants_MODE_REPLAY
 } cs_dds_mode_t;
+
+/* Status.backend_mode carries cs_mode_t as it is: the IDL's constants are its values. */
+_Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_MAPPING == CS_MODE_MAPPING, "backend mode differs from the IDL");
+_Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_CLOSING == CS_MODE_CLOSING, "backend mode differs from the IDL");
+_Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_LOCALISING == CS_MODE_LOCALISING,
+               "backend mode differs from the IDL");
 
 /* ---- configuration (start-up only) -------------------------------------------------------------- */
 
@@ -353,11 +361,20 @@ typedef struct {
         cones_rejected_too_old, cones_rejected_future;
     uint64_t cones_rejected_core;   /* by the core: stale, future, before odometry */
     uint32_t faults;                /* CS_DDS_FAULT_* */
+    /* the lap-closure back-end (cs_backend_status_t) */
+    cs_mode_t backend_mode;
+    uint32_t closures_accepted, closures_rejected;
+    cs_time_us_t closure_stamp_us;  /* 0: no closure */
+    uint32_t closure_matches;
+    double closure_shift_m, closure_rot_rad, closure_rms_m;
+    uint32_t adoptions;
+    cs_time_us_t adopted_stamp_us;  /* 0: none */
 } cs_dds_status_t;
 
 /* Fills the fields that come from the core and from this adapter (cones in map, N_eff, the core's
- * odometry and frame rejections, the adapter's perception counters); the node fills the rest (stamp,
- * mode, algorithm, lap, latency, loop, CAN, faults). slam or dds may be NULL (their fields are left). */
+ * odometry and frame rejections, the back-end's mode and closure, the adapter's perception counters);
+ * the node fills the rest (stamp, mode, algorithm, lap, latency, loop, CAN, faults). slam or dds may be
+ * NULL (their fields are left). */
 void cs_dds_status_fill(cs_dds_status_t *st, const cs_slam_t *slam, const cs_dds_counters_t *dds);
 CS_NODISCARD cs_status_t cs_dds_publish_status(cs_dds_t *d, const cs_dds_status_t *status);
 

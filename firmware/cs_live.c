@@ -201,6 +201,12 @@ typedef struct {
     bool have_frame;
     int64_t frame_us;         /* CLOCK_REALTIME when the core last accepted a frame */
     rate_t r_pose, r_map, r_upd, r_status;
+    /* The back-end's mode and adoption count as last published: a change means the map was replaced
+     * (cones moved, duplicates gone), so the map and its updates go out in the same cycle. */
+    cs_mode_t be_mode;
+    uint32_t be_adoptions;
+    uint64_t map_republished; /* maps published out of period for an adoption or mode change */
+    int64_t updates_stamp_us; /* stamp of the map updates being published */
 } live_t;
 
 static live_t g_live;
@@ -301,7 +307,7 @@ static void live_status(live_t *L, int64_t now_rt, uint32_t faults) {
     memset(&s, 0, sizeof s);
     cs_dds_status_fill(&s, &g_slam, cs_dds_counters(&g_dds));
     s.stamp_us = now_rt;
-    s.mode = CS_DDS_MODE_MAPPING;
+    s.mode = s.backend_mode == CS_MODE_LOCALISING ? CS_DDS_MODE_LOCALISATION : CS_DDS_MODE_MAPPING;
     s.algorithm = L->algo;
     s.latency_count = g_loop.frame_latency.count;
     s.latency_median_us = (uint32_t)cs_latency_quantile_us(&g_loop.frame_latency, 0.5);
@@ -322,6 +328,11 @@ static void live_status(live_t *L, int64_t now_rt, uint32_t faults) {
     L->publish_errors += cs_dds_publish_status(&g_dds, &s) != CS_OK; /* DDS_WRITE from the next cycle on */
 }
 
+static void publish_changes(void *ctx, const cs_map_change_t *changes, uint32_t n) {
+    live_t *L = ctx;
+    L->publish_errors += cs_dds_publish_updates(&g_dds, changes, n, L->updates_stamp_us) != CS_OK;
+}
+
 /* Outputs at their rates. Every failed publish is counted (publish_errors; the adapter's writes_failed
  * counts the dds_write ones among them) and raises DDS_WRITE. */
 static void live_publish(live_t *L, uint32_t faults) {
@@ -333,15 +344,23 @@ static void live_publish(live_t *L, uint32_t faults) {
             L->publish_errors += cs_dds_publish_pose(&g_dds, &e, NULL) != CS_OK;
         }
     }
-    if (due(&L->r_upd, now)) {
-        uint32_t n;
-        cs_status_t cst = cs_slam_changes(&g_slam, g_changes, MAX_CHANGES, &n);
-        (void)cst; /* CS_E_FULL: the rest goes out next time */
-        if (n > 0) {
-            L->publish_errors += cs_dds_publish_updates(&g_dds, g_changes, n, now_rt) != CS_OK;
-        }
+    /* An adoption (or any change of the back-end's mode) replaced the map: publish the corrected map and
+     * every change now rather than at the next period. */
+    cs_backend_status_t be;
+    bool replaced = false;
+    if (cs_slam_backend_status(&g_slam, &be) == CS_OK && (be.mode != L->be_mode || be.adoptions != L->be_adoptions)) {
+        replaced = true;
+        L->be_mode = be.mode;
+        L->be_adoptions = be.adoptions;
     }
-    if (due(&L->r_map, now)) {
+    if (due(&L->r_upd, now) || replaced) {
+        /* Everything pending, in batches (an adoption's moves and removals included). */
+        L->updates_stamp_us = now_rt;
+        (void)cs_node_loop_changes(&g_loop, g_changes, MAX_CHANGES, CS_NODE_CHANGE_CALLS(MAX_CHANGES),
+                                   publish_changes, L);
+    }
+    if (due(&L->r_map, now) || replaced) {
+        L->map_republished += replaced;
         L->publish_errors += cs_dds_publish_map(&g_dds, &g_slam, now_rt) != CS_OK;
     }
     if (due(&L->r_status, now)) {
@@ -367,8 +386,10 @@ static void live_stats_json(FILE *f, const void *ctx) {
             (unsigned long long)d->updates_published, (unsigned long long)d->poses_published,
             (unsigned long long)d->statuses_published, (unsigned long long)d->writes_failed,
             (unsigned long long)d->map_truncated);
-    fprintf(f, "  \"live\": {\"loop_slips\": %llu, \"loop_max_cycle_us\": %lld, \"publish_errors\": %llu},\n",
-            (unsigned long long)L->slips, (long long)L->max_cycle_us, (unsigned long long)L->publish_errors);
+    fprintf(f, "  \"live\": {\"loop_slips\": %llu, \"loop_max_cycle_us\": %lld, \"publish_errors\": %llu, "
+               "\"map_republished\": %llu},\n",
+            (unsigned long long)L->slips, (long long)L->max_cycle_us, (unsigned long long)L->publish_errors,
+            (unsigned long long)L->map_republished);
 }
 
 /* The Cyclone configuration that binds DDS to [dds] interfaces: "lo" alone is the loopback

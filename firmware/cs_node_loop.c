@@ -13,6 +13,8 @@ cs_status_t cs_node_loop_init(cs_node_loop_t *loop, cs_slam_t *slam, cs_algorith
     cs_can_odom_init(&loop->can, use_yaw_rate);
     cs_latency_reset(&loop->frame_latency);
     cs_latency_reset(&loop->odom_latency);
+    cs_latency_reset(&loop->closing_latency);
+    cs_latency_reset(&loop->solve_latency);
     return cs_slam_init(slam, algorithm, params, start, seed);
 }
 
@@ -29,8 +31,20 @@ void cs_node_loop_can(cs_node_loop_t *loop, uint32_t id, const uint8_t *data, ui
     }
 }
 
+static void timed(cs_latency_t *l, cs_time_us_t *worst_stamp_us, uint64_t dt_ns, cs_time_us_t stamp_us) {
+    if (l->count == 0 || dt_ns > l->max_ns) {
+        *worst_stamp_us = stamp_us;
+    }
+    cs_latency_add(l, dt_ns);
+}
+
 bool cs_node_loop_frame(cs_node_loop_t *loop, const cs_frame_t *frame) {
     loop->frames_in++;
+    /* The back-end's status on either side of the call, outside the timed span: whether this frame ran a
+     * solver slice (its slice count or the frames it kept from the record moved, or a closure, adoption
+     * or abandoned solve began or ended one) and whether it was in the closure's CLOSING mode. */
+    cs_backend_status_t b0, b1;
+    bool have_b = cs_slam_backend_status(loop->slam, &b0) == CS_OK;
     uint64_t t0 = cs_monotonic_ns();
     cs_status_t st = cs_slam_add_frame(loop->slam, frame);
     uint64_t dt = cs_monotonic_ns() - t0;
@@ -38,11 +52,35 @@ bool cs_node_loop_frame(cs_node_loop_t *loop, const cs_frame_t *frame) {
         loop->frames_rejected++;
         return false;
     }
-    cs_latency_add(&loop->frame_latency, dt);
+    timed(&loop->frame_latency, &loop->frame_worst_stamp_us, dt, frame->stamp_us);
+    if (have_b && cs_slam_backend_status(loop->slam, &b1) == CS_OK) {
+        if (b0.mode == CS_MODE_CLOSING || b1.mode == CS_MODE_CLOSING) {
+            timed(&loop->closing_latency, &loop->closing_worst_stamp_us, dt, frame->stamp_us);
+        }
+        if (b1.frames_solving != b0.frames_solving || b1.adoptions != b0.adoptions ||
+            b1.closures_accepted != b0.closures_accepted || b1.numeric_failures != b0.numeric_failures) {
+            timed(&loop->solve_latency, &loop->solve_worst_stamp_us, dt, frame->stamp_us);
+        }
+    }
     if (loop->on_frame != NULL) {
         loop->on_frame(loop->hook_ctx, loop, frame->stamp_us);
     }
     return true;
+}
+
+bool cs_node_loop_changes(cs_node_loop_t *loop, cs_map_change_t *buf, uint32_t cap, uint32_t max_calls,
+                          cs_changes_sink_t sink, void *ctx) {
+    for (uint32_t k = 0; k < max_calls; k++) {
+        uint32_t n = 0;
+        cs_status_t st = cs_slam_changes(loop->slam, buf, cap, &n);
+        if (n > 0) {
+            sink(ctx, buf, n);
+        }
+        if (st != CS_E_FULL) {
+            return true;
+        }
+    }
+    return false;
 }
 
 void cs_node_loop_health(const cs_node_loop_t *loop, int64_t now_us, cs_health_input_t *in) {

@@ -63,7 +63,45 @@ bool cs_outputs_open(cs_outputs_t *o, const char *out_dir, double timeline_perio
         return false;
     }
     fprintf(o->faults, "t,faults,names\n");
+    o->events = open_in(out_dir, "events.csv", err, err_len);
+    if (o->events == NULL) {
+        fclose(o->poses);
+        fclose(o->faults);
+        if (o->timeline) fclose(o->timeline);
+        o->poses = o->timeline = o->faults = NULL;
+        return false;
+    }
+    fprintf(o->events, "stamp_us,event,detail\n");
     return true;
+}
+
+/* events.csv rows for what changed in the back-end's record since the last frame. The detail is
+ * space-separated key=value (no commas), core units. */
+static void backend_events(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp_us) {
+    cs_backend_status_t b;
+    if (o->events == NULL || cs_slam_backend_status(slam, &b) != CS_OK) {
+        return;
+    }
+    const cs_backend_status_t *p = &o->last_backend;
+    FILE *f = o->events;
+    long long t = (long long)stamp_us;
+    if (o->have_backend && b.closures_accepted != p->closures_accepted) {
+        fprintf(f, "%lld,closure,accepted=%u rejected=%u matches=%u shift_m=%.6f rot_rad=%.6f rms_m=%.6f\n", t,
+                b.closures_accepted, b.closures_rejected, b.closure_matches, b.closure_shift_m, b.closure_rot_rad,
+                b.closure_rms_m);
+    }
+    if (o->have_backend && b.adoptions != p->adoptions) {
+        fprintf(f, "%lld,adoption,adoptions=%u cones=%u iterations=%u slices=%u max_correction_m=%.6f\n", t,
+                b.adoptions, cs_slam_map_count(slam), b.iterations, b.slices, b.max_correction_m);
+    }
+    if (o->have_backend && b.numeric_failures != p->numeric_failures) {
+        fprintf(f, "%lld,solve_abandoned,numeric_failures=%llu\n", t, (unsigned long long)b.numeric_failures);
+    }
+    if (!o->have_backend || b.mode != p->mode) {
+        fprintf(f, "%lld,mode,%s\n", t, cs_mode_name(b.mode));
+    }
+    o->have_backend = true;
+    o->last_backend = b;
 }
 
 void cs_outputs_faults(cs_outputs_t *o, cs_time_us_t t_us, uint32_t faults) {
@@ -95,6 +133,7 @@ void cs_print_seconds(FILE *f, cs_time_us_t t_us) {
 }
 
 void cs_outputs_frame(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp_us) {
+    backend_events(o, slam, stamp_us);
     cs_pose_estimate_t e;
     if (cs_slam_get_pose(slam, &e) == CS_OK && o->poses != NULL) {
         cs_print_seconds(o->poses, stamp_us);
@@ -115,11 +154,15 @@ void cs_outputs_frame(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp
     }
 }
 
-static void latency_json(FILE *f, const char *name, const cs_latency_t *l, bool histogram) {
+/* worst_stamp_us: the stamp of the slowest frame (< 0: not given, left out). */
+static void latency_json(FILE *f, const char *name, const cs_latency_t *l, bool histogram, cs_time_us_t worst_stamp_us) {
     fprintf(f, "  \"%s\": {\"count\": %llu, \"median\": %.1f, \"p99\": %.1f, \"max\": %.1f, \"mean\": %.2f, "
                "\"over_%d_us\": %llu",
             name, (unsigned long long)l->count, cs_latency_quantile_us(l, 0.5), cs_latency_quantile_us(l, 0.99),
             cs_latency_max_us(l), cs_latency_mean_us(l), CS_LAT_MAX_US, (unsigned long long)l->overflow);
+    if (worst_stamp_us >= 0) {
+        fprintf(f, ", \"max_stamp_us\": %lld", (long long)worst_stamp_us);
+    }
     if (histogram) {
         /* Log-spaced bins from 1 us to CS_LAT_MAX_US for plotting. */
         static const uint32_t edges[] = {0,    2,    5,    10,   20,   50,    100,   150,   200,   300,  400,
@@ -170,17 +213,18 @@ static void backend_json(FILE *s, const cs_slam_t *slam) {
     fprintf(s, "  \"backend\": {\"mode\": \"%s\", \"closures_accepted\": %u, \"closures_rejected\": %u, "
                "\"closure_stamp_us\": %lld, \"adopted_stamp_us\": %lld, \"closure_matches\": %u, "
                "\"closure_shift_m\": %.9g, \"closure_rot_rad\": %.9g, \"closure_rms_m\": %.9g, "
-               "\"keyframes\": %u, \"landmarks\": %u, \"observations\": %u, \"iterations\": %u, "
+               "\"keyframes\": %u, \"landmarks\": %u, \"observations\": %u, \"variables\": %u, "
+               "\"profile_entries\": %u, \"iterations\": %u, "
                "\"slices\": %u, \"cost_initial\": %.9g, \"cost_final\": %.9g, \"max_correction_m\": %.9g, "
                "\"record_overflow\": %llu, \"numeric_failures\": %llu, \"calib_gyro_bias_radps\": %.9g, "
                "\"calib_curvature_radpm\": %.9g, \"calib_speed_scale\": %.9g, \"calib_slip_pmps2\": %.9g, "
-               "\"adoptions\": %u, \"frames_not_recorded\": %llu},\n",
+               "\"adoptions\": %u, \"frames_solving\": %llu},\n",
             cs_mode_name(b.mode), b.closures_accepted, b.closures_rejected, (long long)b.closure_stamp_us,
             (long long)b.adopted_stamp_us, b.closure_matches, b.closure_shift_m, b.closure_rot_rad, b.closure_rms_m,
-            b.keyframes, b.landmarks, b.observations, b.iterations, b.slices, b.cost_initial, b.cost_final,
+            b.keyframes, b.landmarks, b.observations, b.variables, b.profile_entries, b.iterations, b.slices, b.cost_initial, b.cost_final,
             b.max_correction_m, (unsigned long long)b.record_overflow, (unsigned long long)b.numeric_failures,
             b.calib_gyro_bias_radps, b.calib_curvature_radpm, b.calib_speed_scale, b.calib_slip_pmps2, b.adoptions,
-            (unsigned long long)b.frames_not_recorded);
+            (unsigned long long)b.frames_solving);
 }
 
 /* "health": the word at the end, every bit ever set, and per bit how often it was raised and cleared. */
@@ -212,7 +256,10 @@ bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_
     if (o->faults) {
         fclose(o->faults);
     }
-    o->poses = o->timeline = o->faults = NULL;
+    if (o->events) {
+        fclose(o->events);
+    }
+    o->poses = o->timeline = o->faults = o->events = NULL;
     FILE *m = open_in(out_dir, "map.csv", err, err_len);
     if (m == NULL) {
         return false;
@@ -233,9 +280,13 @@ bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_
     const cs_can_counters_t *cc = &loop->can.counters;
     fprintf(s, "{\n  \"algorithm\": \"%s\",\n  \"seed\": %llu,\n  \"map_landmarks\": %u,\n", algorithm,
             (unsigned long long)seed, cs_slam_map_count(loop->slam));
-    latency_json(s, "latency_us", &loop->frame_latency, true);
+    latency_json(s, "latency_us", &loop->frame_latency, true, loop->frame_worst_stamp_us);
     fprintf(s, ",\n");
-    latency_json(s, "odom_latency_us", &loop->odom_latency, false);
+    latency_json(s, "odom_latency_us", &loop->odom_latency, false, -1);
+    fprintf(s, ",\n");
+    latency_json(s, "closing_latency_us", &loop->closing_latency, false, loop->closing_worst_stamp_us);
+    fprintf(s, ",\n");
+    latency_json(s, "solve_latency_us", &loop->solve_latency, false, loop->solve_worst_stamp_us);
     fprintf(s, ",\n  \"counters\": {\n");
 #define C(name) fprintf(s, "    \"%s\": %llu,\n", #name, (unsigned long long)c->name)
     C(odom_accepted); C(odom_rejected_stale); C(odom_rejected_input); C(frames_accepted); C(frames_rejected_stale);

@@ -1,4 +1,5 @@
-/* The node's file outputs (design.md §4): map.csv, poses.csv, map_timeline.csv and stats.json. */
+/* The node's file outputs (design.md §4): map.csv, poses.csv, map_timeline.csv, faults.csv, events.csv
+ * and stats.json. */
 #ifndef CONESLAM_FW_CS_OUTPUTS_H
 #define CONESLAM_FW_CS_OUTPUTS_H
 
@@ -19,6 +20,9 @@ typedef struct {
     FILE *faults;                 /* faults.csv: one row per change of the health word */
     bool have_faults;
     uint32_t last_faults;
+    FILE *events;                 /* events.csv: the back-end's mode changes, closures and adoptions */
+    bool have_backend;
+    cs_backend_status_t last_backend;
 } cs_outputs_t;
 
 /* What stats.json carries beside the loop's and the core's counters. Any member may be NULL. */
@@ -36,9 +40,13 @@ bool cs_mkdir_p(const char *dir);
 /* Writes integer microseconds as exact decimal seconds ("1702570000.066667"): no binary rounding. */
 void cs_print_seconds(FILE *f, cs_time_us_t t_us);
 
-/* Opens OUT_DIR/poses.csv, OUT_DIR/map_timeline.csv and OUT_DIR/faults.csv (creating OUT_DIR if needed). */
+/* Opens OUT_DIR/poses.csv, OUT_DIR/map_timeline.csv, OUT_DIR/faults.csv and OUT_DIR/events.csv (creating
+ * OUT_DIR if needed). */
 bool cs_outputs_open(cs_outputs_t *o, const char *out_dir, double timeline_period_s, char *err, size_t err_len);
-/* After each frame: one poses.csv row, and a map snapshot when the timeline period has passed. */
+/* After each frame: one poses.csv row, a map snapshot when the timeline period has passed, and an
+ * events.csv row for each change of the back-end's record (stamp_us,event,detail): `mode` with the mode's
+ * name at the first frame and at every change, `closure` when one is accepted, `adoption` when a
+ * corrected map is adopted, `solve_abandoned` when a solve fails. */
 void cs_outputs_frame(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp_us);
 /* A faults.csv row (t, the word in hex, the names of its bits) when the word differs from the last row. */
 void cs_outputs_faults(cs_outputs_t *o, cs_time_us_t t_us, uint32_t faults);

@@ -1354,9 +1354,10 @@ def _map_updates(prev: dict[int, Landmark], cur: dict[int, Landmark], tag_code: 
     return rows
 
 
-def _status_values(stats: dict[str, Any], mode_replay: int) -> dict[str, Any]:
+def _status_values(stats: dict[str, Any], mode_replay: int, backend_modes: dict[str, int]) -> dict[str, Any]:
     """coneslam_msgs/Status fields from the replay's stats.json (what the live node would have published
-    last); fields a replay does not measure (loop slips, N_eff) stay 0."""
+    last); fields a replay does not measure (loop slips, N_eff) stay 0. backend_modes: the back-end's mode
+    names in stats.json ("MAPPING", ...) to Status' BACKEND_* values."""
     def g(*keys: str) -> Any:
         d: Any = stats
         for k in keys:
@@ -1374,7 +1375,11 @@ def _status_values(stats: dict[str, Any], mode_replay: int) -> dict[str, Any]:
             "cones_samples": g("replay", "cones_lines"), "cones_frames_accepted": g("counters", "frames_accepted"),
             "cones_rejected_malformed": g("replay", "cones_malformed"),
             "cones_rejected_core": g("counters", "frames_rejected_stale") + g("counters", "frames_rejected_future")
-            + g("counters", "frames_rejected_no_odom")}
+            + g("counters", "frames_rejected_no_odom"),
+            "backend_mode": backend_modes.get(str(stats.get("backend", {}).get("mode", "MAPPING")), 0),
+            **{k: g("backend", k) for k in ("closures_accepted", "closures_rejected", "closure_stamp_us",
+                                            "closure_matches", "closure_shift_m", "closure_rot_rad", "closure_rms_m",
+                                            "adoptions", "adopted_stamp_us")}}
 
 
 def _known_cones(snap: dict[int, Landmark]) -> list[tuple[float, float, str, tuple[float, ...]]]:
@@ -1422,7 +1427,9 @@ def _output_streams(node_out: Path, msgs: _Msgs, notes: list[str],
             raise BagError(f"{stats_path}: {e}") from None
         if not isinstance(stats, dict):
             raise BagError(f"{stats_path}: expected a JSON object")
-        values = _status_values(stats, msgs.t["coneslam_msgs/msg/Status"].MODE_REPLAY)
+        st = msgs.t["coneslam_msgs/msg/Status"]
+        values = _status_values(stats, st.MODE_REPLAY, {"MAPPING": st.BACKEND_MAPPING, "CLOSING": st.BACKEND_CLOSING,
+                                                        "LOCALISING": st.BACKEND_LOCALISING})
         streams.append(_sorted_stream("status", 9, [(t_final, (t_final, values))]))
     else:
         notes.append(f"{stats_path} missing: no /slam/status")

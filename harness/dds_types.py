@@ -180,6 +180,9 @@ class StatusConstants:
     FAULT_CAN_DOWN = 65536
     FAULT_WHEEL_SILENT = 131072
     FAULT_STEER_SILENT = 262144
+    BACKEND_MAPPING = 0
+    BACKEND_CLOSING = 1
+    BACKEND_LOCALISING = 2
 
 
 TAG_NAMES: dict[int, str] = {0: "unknown", 1: "blue", 2: "yellow", 3: "orange", 4: "big_orange"}
@@ -236,6 +239,16 @@ class Status(IdlStruct, typename="coneslam_msgs::msg::dds_::Status_"):
     cones_rejected_future: t.uint64 = 0
     cones_rejected_core: t.uint64 = 0
     faults: t.uint32 = 0
+    backend_mode: t.byte = 0
+    closures_accepted: t.uint32 = 0
+    closures_rejected: t.uint32 = 0
+    closure_stamp_us: t.int64 = 0
+    closure_matches: t.uint32 = 0
+    closure_shift_m: t.float64 = 0.0
+    closure_rot_rad: t.float64 = 0.0
+    closure_rms_m: t.float64 = 0.0
+    adoptions: t.uint32 = 0
+    adopted_stamp_us: t.int64 = 0
 
 
 # DDS topic names (ROS 2 topic /x/y is DDS topic rt/x/y).

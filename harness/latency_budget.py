@@ -1,8 +1,14 @@
-"""Latency budget check: replays the thesis's Autocross and a procedural 1000-cone track with the
-default configuration (config/coneslam.ini), reads each stats.json, prints the figures, and fails when
-the worst-case update latency exceeds `[loop] latency_budget_us`. Measured on the host, never in a VM.
+"""Latency budget check: replays the thesis's Autocross and a procedural 1000-cone track, each driven two
+laps so that the lap-closure back-end closes the lap, smooths it (a bounded slice per frame inside
+cs_slam_add_frame) and adopts the corrected map, with the default configuration (config/coneslam.ini);
+reads each stats.json, prints the figures (all frames, the frames while the back-end was CLOSING, every
+frame that ran a solver slice), and fails when the worst-case update latency exceeds
+`[loop] latency_budget_us` or when a run did not close its lap (closures_accepted >= 1 and
+adoptions >= 1: a budget measured without the back-end's work would say nothing about it). Measured on
+the host, never in a VM.
 
     python -m harness.latency_budget [--config config/coneslam.ini] [--out out/latency] [--algorithms fastslam2]
+                                     [--runs autocross,gen_1000]
 """
 
 from __future__ import annotations
@@ -10,12 +16,49 @@ from __future__ import annotations
 import argparse
 import configparser
 import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from harness.node import REPO_ROOT, run_replay
 from harness.suite import make_run
 
-RUNS = (("autocross", REPO_ROOT / "tracks" / "autocross.csv", 1), ("gen_1000", REPO_ROOT / "tracks" / "gen_1000.csv", 1))
+
+@dataclass(frozen=True)
+class BudgetRun:
+    name: str
+    track: Path
+    seed: int
+    laps: int  # two or more: the back-end must close the lap and adopt within the run
+
+
+RUNS: tuple[BudgetRun, ...] = (BudgetRun("autocross", REPO_ROOT / "tracks" / "autocross.csv", 1, 2),
+                               BudgetRun("gen_1000", REPO_ROOT / "tracks" / "gen_1000.csv", 1, 2))
+
+
+@dataclass
+class Figures:
+    """One replay's latency figures (microseconds, CLOCK_MONOTONIC around cs_slam_add_frame) and its closure."""
+
+    run: str
+    algorithm: str
+    out_dir: Path
+    frames: int
+    median_us: float
+    p99_us: float
+    max_us: float
+    closing_frames: int  # frames in back-end mode CLOSING (before or after the call)
+    closing_max_us: float
+    solve_frames: int  # frames that ran a solver slice (the closure's solve and the re-solves after it)
+    solve_max_us: float
+    closures_accepted: int
+    adoptions: int
+    mode: str
+
+    @property
+    def closed(self) -> bool:
+        return self.closures_accepted >= 1 and self.adoptions >= 1
 
 
 def budget_us(config: Path) -> float:
@@ -24,30 +67,63 @@ def budget_us(config: Path) -> float:
     return float(cp["loop"]["latency_budget_us"])
 
 
+def figures(run: str, algorithm: str, out_dir: Path, stats: dict[str, Any]) -> Figures:
+    lat, be = stats["latency_us"], stats.get("backend", {})
+    closing, solve = stats.get("closing_latency_us", {}), stats.get("solve_latency_us", {})
+    return Figures(run, algorithm, out_dir, int(lat["count"]), float(lat["median"]), float(lat["p99"]),
+                   float(lat["max"]), int(closing.get("count", 0)), float(closing.get("max", 0.0)),
+                   int(solve.get("count", 0)), float(solve.get("max", 0.0)), int(be.get("closures_accepted", 0)),
+                   int(be.get("adoptions", 0)), str(be.get("mode", "?")))
+
+
+def measure(runs: Sequence[BudgetRun], out: Path, algorithms: Sequence[str], config: Path,
+            progress: Callable[[str], None] = print) -> list[Figures]:
+    """Simulates each run once (kept in OUT/<name>_s<seed>_l<laps>) and replays it with each algorithm."""
+    rows = []
+    for r in runs:
+        run_dir = out / f"{r.name}_s{r.seed}_l{r.laps}"
+        if not (run_dir / "meta.json").exists():
+            progress(f"simulating {r.track.name}, {r.laps} laps, seed {r.seed} -> {run_dir}")
+            make_run(r.track, r.seed, run_dir, laps=r.laps)
+        for algo in algorithms:
+            node = run_replay(run_dir, out / f"{r.name}_{algo}", algorithm=algo, seed=r.seed, config=config)
+            rows.append(figures(r.name, algo, node.out_dir, node.stats))
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m harness.latency_budget", description=__doc__.split("\n")[0])
     ap.add_argument("--config", type=Path, default=REPO_ROOT / "config" / "coneslam.ini")
     ap.add_argument("--out", type=Path, default=REPO_ROOT / "out" / "latency")
     ap.add_argument("--algorithms", default="fastslam2", help="comma-separated (default: the config's default)")
+    ap.add_argument("--runs", default=",".join(r.name for r in RUNS),
+                    help=f"comma-separated subset of {', '.join(r.name for r in RUNS)}")
     args = ap.parse_args(argv)
+    by_name = {r.name: r for r in RUNS}
+    unknown = [n for n in args.runs.split(",") if n not in by_name]
+    if unknown:
+        ap.error(f"unknown run(s) {unknown}; known: {sorted(by_name)}")
     budget = budget_us(args.config)
-    worst = 0.0
     print(f"latency budget {budget:.0f} us (from {args.config})")
-    print(f"{'run':<12} {'algorithm':<10} {'frames':>7} {'median_us':>10} {'p99_us':>9} {'max_us':>9} {'margin':>8}")
-    for name, track, seed in RUNS:
-        run_dir = args.out / f"{name}_s{seed}"
-        if not (run_dir / "meta.json").exists():
-            make_run(track, seed, run_dir)
-        for algo in args.algorithms.split(","):
-            r = run_replay(run_dir, args.out / f"{name}_{algo}", algorithm=algo, seed=seed, config=args.config)
-            lat = r.stats["latency_us"]
-            worst = max(worst, float(lat["max"]))
-            print(f"{name:<12} {algo:<10} {lat['count']:>7} {lat['median']:>10.1f} {lat['p99']:>9.1f} "
-                  f"{lat['max']:>9.1f} {budget / max(lat['max'], 1e-9):>7.1f}x")
+    rows = measure([by_name[n] for n in args.runs.split(",")], args.out, args.algorithms.split(","), args.config)
+    print(f"{'run':<10} {'algorithm':<10} {'frames':>6} {'median_us':>9} {'p99_us':>8} {'max_us':>8} {'margin':>7} "
+          f"{'closing':>7} {'closing_max_us':>14} {'solving':>7} {'solving_max_us':>14} {'closures':>8} {'adoptions':>9}")
+    for f in rows:
+        print(f"{f.run:<10} {f.algorithm:<10} {f.frames:>6} {f.median_us:>9.1f} {f.p99_us:>8.1f} {f.max_us:>8.1f} "
+              f"{budget / max(f.max_us, 1e-9):>6.1f}x {f.closing_frames:>7} {f.closing_max_us:>14.1f} "
+              f"{f.solve_frames:>7} {f.solve_max_us:>14.1f} {f.closures_accepted:>8} {f.adoptions:>9}")
+    worst = max((f.max_us for f in rows), default=0.0)
+    worst_closing = max((f.closing_max_us for f in rows), default=0.0)
+    worst_solve = max((f.solve_max_us for f in rows), default=0.0)
     ok = worst <= budget
     print(f"worst case {worst:.1f} us {'within' if ok else 'OVER'} the budget of {budget:.0f} us "
-          f"(margin {budget / max(worst, 1e-9):.1f}x)")
-    return 0 if ok else 1
+          f"(margin {budget / max(worst, 1e-9):.1f}x); while CLOSING {worst_closing:.1f} us, "
+          f"frames with a solver slice {worst_solve:.1f} us")
+    unclosed = [f for f in rows if not f.closed]
+    for f in unclosed:
+        print(f"{f.run}/{f.algorithm}: the back-end did not close the lap (closures_accepted {f.closures_accepted}, "
+              f"adoptions {f.adoptions}, mode {f.mode}): the budget does not cover its work; see {f.out_dir}")
+    return 0 if ok and not unclosed else 1
 
 
 if __name__ == "__main__":

@@ -124,18 +124,19 @@ class JobResult:
     error: str = ""  # why not, when not ok
 
 
-def make_run(track_path: str | Path, seed: int, run_dir: str | Path, randomise: bool = False) -> Path:
+def make_run(track_path: str | Path, seed: int, run_dir: str | Path, randomise: bool = False, laps: int = 1) -> Path:
     """Simulate ``track_path`` with ``seed`` and write the run directory (design.md §4) to ``run_dir``.
 
     The adapter onto the simulator: ``harness.record.load_track_file`` reads the track, ``harness.sim``
     drives it with ``SimConfig(seed=seed)`` and a ``numpy.random.default_rng(seed)``, and
     ``harness.record.write_run`` writes can.log, cones.jsonl, truth.csv, track.csv and meta.json.
     ``randomise``: the seed also draws the car's physical errors (``SimConfig(randomise=True)``).
+    ``laps``: laps of a closed track (two or more let the back-end close the lap and adopt its map).
     """
     from harness import record, sim  # imported in the worker: python-can and cantools are not light
 
     track = record.load_track_file(Path(track_path))
-    result = sim.simulate(track, sim.SimConfig(seed=seed, randomise=randomise), np.random.default_rng(seed))
+    result = sim.simulate(track, sim.SimConfig(seed=seed, randomise=randomise, laps=laps), np.random.default_rng(seed))
     return record.write_run(result, run_dir, track_source=str(track_path))
 
 

@@ -485,6 +485,50 @@ def generate(seed: int, n_cones: int | None = None, length_m: float | None = Non
                         f"length_m {length_m}): " + "; ".join(reasons[-5:]))
 
 
+def generate_finger(seed: int, finger_length_m: float = 80.0, gap_m: float = 9.0,
+                    rng: np.random.Generator | None = None, params: GenParams = GenParams()) -> Track:
+    """A closed track with a hairpin beside itself: the car passes beside track it drove earlier, well
+    before it returns to the start (a test of lap-closure detection that must not close there).
+
+    Counter-clockwise, starting in the middle of the bottom straight heading +x: 40 m on, a 90 deg left
+    turn (r 30 m) into a "finger" going north for ``finger_length_m``, a 180 deg left hairpin of radius
+    ``gap_m`` / 2 (>= the minimum turn radius, so ``gap_m`` >= 9 m), back south for ``finger_length_m``
+    with its centre line ``gap_m`` beside the way out (the inner cones of the two legs, both blue,
+    ``gap_m`` - width apart), a right turn (r 8 m) into a top straight heading -x 22 m above the bottom
+    one (too far to see across), a U-turn of two left turns (r 11 m) and the bottom straight back to
+    the start. Nothing is random but the width profile (``_width_profile``, from ``seed`` or ``rng``),
+    so the shape is fixed and the cone layout follows the same FS habits as ``generate``. The track
+    passes ``_validate`` (clearance ``width_max + boundary_gap`` between parts that are not neighbours).
+    Raises TrackGenError when the parameters give no valid track."""
+    p = params
+    if gap_m / 2.0 < p.min_radius_m - 1e-9:
+        raise TrackGenError(f"gap_m={gap_m}: the hairpin radius {gap_m / 2.0} m is below {p.min_radius_m} m")
+    if finger_length_m < 10.0:
+        raise TrackGenError(f"finger_length_m={finger_length_m}: too short")
+    if rng is None:
+        rng = np.random.default_rng(seed)
+    r_in, r_out, r_u, s_on, s_back = 30.0, 8.0, 11.0, 40.0, 40.0  # r_out + 2 r_u = r_in: back to y = 0
+    top_m = s_on + r_in - gap_m - r_out + s_back  # the top straight ends where the U-turn brings it to x = -s_back
+    segments: list[Segment] = [Straight(s_on), Arc(r_in, math.pi / 2), Straight(finger_length_m),
+                               Arc(gap_m / 2.0, math.pi), Straight(finger_length_m), Arc(r_out, -math.pi / 2),
+                               Straight(top_m), Arc(r_u, math.pi / 2), Arc(r_u, math.pi / 2), Straight(s_back)]
+    try:
+        path = turtle_path((0.0, 0.0), 0.0, segments, closed=True)
+        width = _width_profile(rng, path.s_m, path.length_m, p)
+        _validate(path, width, p)
+        track = _build_track(path, width, p, None, f"finger_s{seed}_f{int(round(finger_length_m))}_g{gap_m:g}")
+    except ValueError as e:
+        raise TrackGenError(f"finger track (seed {seed}, finger {finger_length_m} m, gap {gap_m} m): {e}") from None
+    s_leg = s_on + r_in * math.pi / 2
+    track.meta.update({"seed": seed, "generator": "harness.trackgen.generate_finger", "params": asdict(p),
+                       "finger_length_m": finger_length_m, "gap_m": gap_m,
+                       # along the centre line from the start: where the way out and the way back run
+                       "finger_out_s_m": (s_leg, s_leg + finger_length_m),
+                       "finger_back_s_m": (s_leg + finger_length_m + math.pi * gap_m / 2.0,
+                                           s_leg + 2.0 * finger_length_m + math.pi * gap_m / 2.0)})
+    return track
+
+
 def _reverse(track: Track, path: CentrePath, width_m: np.ndarray) -> Track:
     """The same loop driven the other way: colours swap sides, the car turns round on the start line."""
     swap = {"blue": "yellow", "yellow": "blue"}

@@ -293,6 +293,26 @@ static double refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_
     return -0.5 * d2 - LOG_2PI - 0.5 * cs_log(det);
 }
 
+/* Whether a fixed (adopted) landmark lies within localise_clearance_m of detection k seen from x. */
+static bool near_fixed(const cs_slam_t *slam, const cs_particle_t *pt, const cs_pose_t *x, const cs_obs_t *o,
+                       uint32_t k) {
+    const cs_fastslam_t *fs = &slam->u.fs;
+    double r2 = slam->params.localise_clearance_m * slam->params.localise_clearance_m;
+    double s, c;
+    cs_sincos(x->yaw_rad, &s, &c);
+    double wx = x->x_m + c * o->x_m - s * o->y_m, wy = x->y_m + s * o->x_m + c * o->y_m;
+    for (uint32_t i = 0; i < fs->n_cand[k]; i++) {
+        const cs_lm_t *lm = lm_get(fs, pt, fs->cand[k][i]);
+        if (lm != NULL && (lm->flags & CS_LM_FIXED)) {
+            double dx = lm->mx_m - wx, dy = lm->my_m - wy;
+            if (dx * dx + dy * dy < r2) {
+                return true;
+            }
+        }
+    }
+    return false;
+}
+
 static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_t *mo, const cs_obs_t *obs,
                             uint32_t n_obs) {
     cs_fastslam_t *fs = &slam->u.fs;
@@ -431,6 +451,9 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
             cs_lm_hit(p, lm, obs[k].tag);
             fs->hit_mark[slot] = mark;
             slam->counters.associations++;
+        } else if (sc->fate[k] == CS_OBS_NEW && near_fixed(slam, pt, &x, &obs[k], k)) {
+            /* Localisation: a detection next to the fixed map is that map's cone seen badly, not a new one. */
+            slam->counters.ambiguous_ignored++;
         } else if (sc->fate[k] == CS_OBS_NEW) {
             uint32_t slot = fs->new_slot[k];
             if (slot == CS_SLOT_FAILED) {

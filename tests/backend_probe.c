@@ -8,7 +8,8 @@
  *
  *   param NAME VALUE       a cs_params_t field by its table name (cs_params_find); checked by
  *                          cs_params_check. be_enabled is forced (0 for init, then 1).
- *   prior X Y YAW          centre of keyframe 0's pose prior (default: keyframe 0's initial pose)
+ *   prior X Y YAW          centre of keyframe 0's pose prior, where the filter was started (be->start;
+ *                          default: keyframe 0's initial pose)
  *   calib B K S Q          initial calibration residuals: gyro bias rad/s, curvature rad/m, distance
  *                          scale 1, slip 1/(m/s^2) (default 0 0 0 0)
  *   kf X Y YAW DX DY DYAW DIST DT TURN YAW_VAR ACCEL SPEED
@@ -52,7 +53,7 @@
 
 #define LINE_MAX_CHARS 1024
 #define MAX_TOKENS 16
-/* A solve of a full record at the smallest slice (1e4 multiply-adds) takes far fewer. */
+/* Only a bound on the loop: the solver's iteration cap ends a solve long before. */
 #define MAX_SLICES 100000000u
 
 static cs_slam_t g_slam;
@@ -141,8 +142,8 @@ static int start_record(probe_t *pr) {
     msg[0] = '\0';
     pr->params.be_enabled = 0; /* the probe drives the back-end itself: the filter records nothing */
     if (cs_params_check(&pr->params, &bad, msg, sizeof msg) != CS_OK) {
-        fprintf(stderr, "backend_probe: parameters refused: %s%s%s\n", bad != NULL ? bad->name : "",
-                bad != NULL ? " out of range " : "", msg);
+        fprintf(stderr, "backend_probe: parameters refused: %s\n",
+                msg[0] != '\0' ? msg : (bad != NULL ? bad->name : "a cross-field rule"));
         return 2;
     }
     cs_pose_t origin = {0.0, 0.0, 0.0};
@@ -411,9 +412,8 @@ int main(void) {
         return st;
     }
     cs_be_t *be = &g_slam.be;
-    if (pr.have_prior) {
-        be->kf[0].fe_pose = pr.prior;
-    }
+    /* Keyframe 0's prior is about where the filter was started (cs_be_init's start). */
+    be->start = pr.have_prior ? pr.prior : be->kf[0].pose;
     memcpy(be->calib, pr.calib, sizeof be->calib);
     be->phase = CS_BE_PREPARE;
     be->merge_rounds = 0;

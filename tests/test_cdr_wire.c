@@ -154,28 +154,38 @@ static const cs_dds_twist_t k_twist = {3.5, 0.2, 0.01, 0.0004};
 /* The Status fields by width, each filled with a distinct value (64-bit ones above 2^32), so a swapped or
  * narrowed field shows on the other side. */
 #define STATUS_U32(X) X(lap) X(cones_in_map) X(latency_median_us) X(latency_p99_us) X(latency_max_us) \
-    X(loop_max_cycle_us) X(faults)
+    X(loop_max_cycle_us) X(faults) X(closures_accepted) X(closures_rejected) X(closure_matches) X(adoptions)
 #define STATUS_U64(X) X(latency_count) X(loop_slips) X(can_frames) X(can_odom_samples) X(can_ignored_id) \
     X(can_rejected_length) X(can_rejected_range) X(can_rejected_unpack) X(odom_rejected) X(cones_samples) \
     X(cones_frames_accepted) X(cones_rejected_malformed) X(cones_rejected_nonfinite) X(cones_rejected_range) \
     X(cones_rejected_capacity) X(cones_rejected_frame_id) X(cones_rejected_too_old) X(cones_rejected_future) \
     X(cones_rejected_core)
+#define STATUS_I64(X) X(closure_stamp_us) X(adopted_stamp_us)
+#define STATUS_F64(X) X(effective_particles) X(closure_shift_m) X(closure_rot_rad) X(closure_rms_m)
 
 static cs_dds_status_t status_input(void) {
     cs_dds_status_t st;
     memset(&st, 0, sizeof st);
     st.stamp_us = STAMP_US;
     st.mode = CS_DDS_MODE_LOCALISATION;
+    st.backend_mode = CS_MODE_CLOSING; /* not the mode's value: a swap with `mode` shows */
     st.algorithm = "fastslam2";
-    st.effective_particles = 87.25;
     uint32_t k32 = 100;
     uint64_t k64 = 0x100000000ull;
+    int64_t ki64 = STAMP_US; /* alternating sign: a negative value read as unsigned shows */
+    double kf = 87.25;
 #define SET32(f) st.f = (k32 += 11u);
 #define SET64(f) st.f = (k64 += 0x100000001ull);
+#define SETI64(f) st.f = (ki64 = -ki64 + 1000003);
+#define SETF64(f) st.f = (kf = -kf * 0.3125 + 0.1);
     STATUS_U32(SET32)
     STATUS_U64(SET64)
+    STATUS_I64(SETI64)
+    STATUS_F64(SETF64)
 #undef SET32
 #undef SET64
+#undef SETI64
+#undef SETF64
     return st;
 }
 
@@ -355,12 +365,18 @@ static void print_inputs(void) {
     printf("], \"speed_mps\": %.17g, \"yaw_rate_radps\": %.17g, \"speed_var\": %.17g, \"yaw_rate_var\": %.17g},",
            k_twist.speed_mps, k_twist.yaw_rate_radps, k_twist.speed_var_m2ps2, k_twist.yaw_rate_var_rad2ps2);
     const cs_dds_status_t st = status_input();
-    printf(" \"status\": {\"mode\": %d, \"algorithm\": \"%s\", \"effective_particles\": %.17g", (int)st.mode,
-           st.algorithm, st.effective_particles);
+    printf(" \"status\": {\"mode\": %d, \"backend_mode\": %d, \"algorithm\": \"%s\"", (int)st.mode,
+           (int)st.backend_mode, st.algorithm);
 #define PRINT_FIELD(f) printf(", \"%s\": %llu", #f, (unsigned long long)st.f);
+#define PRINT_I64(f) printf(", \"%s\": %lld", #f, (long long)st.f);
+#define PRINT_F64(f) printf(", \"%s\": %.17g", #f, st.f);
     STATUS_U32(PRINT_FIELD)
     STATUS_U64(PRINT_FIELD)
+    STATUS_I64(PRINT_I64)
+    STATUS_F64(PRINT_F64)
 #undef PRINT_FIELD
+#undef PRINT_I64
+#undef PRINT_F64
     printf("}}\n");
 }
 

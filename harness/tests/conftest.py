@@ -34,3 +34,12 @@ def pytest_configure(config):  # noqa: ANN001 - pytest hook
                                        "restricted (harness/cpu_features.py)")
     config.addinivalue_line("markers", "vcan: needs a live SocketCAN interface vcan0 (scripts/vm-test.sh runs these "
                                        "in a VM on hosts without CAN; on Linux with CAN: pytest -m vcan)")
+
+
+@pytest.fixture(scope="session")
+def closed_lap_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Autocross driven two laps (seed 1): a run in which the lap-closure back-end closes the lap, smooths
+    it and adopts the corrected map (then re-solves about once per 100 m). Simulated once per session."""
+    from harness.suite import make_run
+
+    return make_run(REPO_ROOT / "tracks" / "autocross.csv", 1, tmp_path_factory.mktemp("closed_lap") / "run", laps=2)

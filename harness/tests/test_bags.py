@@ -351,6 +351,16 @@ def test_node_status_read_by_rosbags(store: Any, published: tuple[Path, dict[str
     assert sorted(fields) == sorted(inputs["status"])
     for name in fields:
         assert getattr(st, name) == inputs["status"][name], name
+    # The other way: rosbags serialises the same values, built from the inputs (not from its reading of
+    # the node's bytes), into exactly the node's bytes.
+    t = store.types
+    header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](
+        sec=inputs["stamp_us"] // 1_000_000, nanosec=inputs["stamp_us"] % 1_000_000 * 1000), frame_id="map")
+    ours = t["coneslam_msgs/msg/Status"](header=header, **inputs["status"])
+    assert bytes(store.serialize_cdr(ours, "coneslam_msgs/msg/Status")) == (out / "status.cdr").read_bytes()
+    c = t["coneslam_msgs/msg/Status"]
+    assert st.backend_mode == c.BACKEND_CLOSING and st.mode == c.MODE_LOCALISATION  # not swapped
+    assert st.closure_stamp_us < 0 < st.adopted_stamp_us  # int64: signed, both ways
 
 
 # --- round trip -----------------------------------------------------------------------------------------
@@ -470,6 +480,11 @@ def test_exported_node_outputs(round_trip: dict[str, Path], store: Any) -> None:
     status = by_topic["/slam/status"][-1]
     assert status.cones_in_map == stats["map_landmarks"] == len(final)
     assert status.cones_frames_accepted == stats["counters"]["frames_accepted"] and status.mode == 3
+    be = stats["backend"]
+    assert status.backend_mode == {"MAPPING": 0, "CLOSING": 1, "LOCALISING": 2}[be["mode"]]
+    assert (status.closures_accepted, status.closures_rejected, status.adoptions, status.closure_stamp_us,
+            status.closure_shift_m) == (be["closures_accepted"], be["closures_rejected"], be["adoptions"],
+                                        be["closure_stamp_us"], be["closure_shift_m"])
 
 
 def test_default_topic_map_reads_what_export_writes() -> None:

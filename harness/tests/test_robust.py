@@ -174,3 +174,64 @@ def test_bar_c_latency_worst_case_reported(ci_suite: robust.RobustResult, algori
     assert bar.met is None
     assert bar.figures["max_worst_us"] > 0 and math.isfinite(bar.figures["p99_worst_us"]), bar.text
     assert bar.text in (OUT / "summary.md").read_text()
+
+
+# ------------------------------------------------------------ issue 9: lap closure and the corrected map
+# On the same CI subset: the closure accepted in every run, the map (>= 98 % of the cones within 0.5 m,
+# no off-side cone apart from the 1 m-spaced small orange ones) and the pose (RMSE <= 0.2 m over the run).
+# Figures measured on this subset are in MEASURED_MAP; a bar not met is a strict xfail carrying them.
+MEASURED_MAP: dict[tuple[str, str], dict[str, object]] = {
+    ("closure", "fastslam2"): {"met": False, "figures": "no closure in 3 of 7 runs (gen1000, gen1002, gen1003: the "
+                                                        "front end's map of the start too far off to match)"},
+    ("closure", "ekf"): {"met": True, "figures": "7 of 7 runs closed and adopted"},
+    ("map", "fastslam2"): {"met": False, "figures": "in radius per run 0.165-1.000 (median 0.832), off side 1-235; "
+                                                    "1 of 7 runs >= 0.98 with 0 off side"},
+    ("map", "ekf"): {"met": False, "figures": "in radius per run 0.624-1.000 (median 0.992), off side 0-64; 2 of 7 runs "
+                                              "with 0 off side, 5 of 7 >= 0.98"},
+    ("pose", "fastslam2"): {"met": False, "figures": "pose RMSE per run 0.38-2.50 m (median 0.73 m)"},
+    ("pose", "ekf"): {"met": False, "figures": "pose RMSE per run 0.38-1.11 m (median 0.49 m)"},
+}
+
+
+def _map_case(bar: str, algorithm: str) -> object:
+    m = MEASURED_MAP.get((bar, algorithm), {"met": True, "figures": ""})
+    marks = [] if m["met"] else [pytest.mark.xfail(strict=True, reason=f"bar not met: {m['figures']}")]
+    return pytest.param(algorithm, marks=marks, id=algorithm)
+
+
+def _runs(ci_suite: robust.RobustResult, algorithm: str) -> list[robust.RunResult]:
+    runs = [r for r in ci_suite.results if r.algorithm == algorithm and r.ok]
+    assert runs, f"no {algorithm} run"
+    return runs
+
+
+def _backend(run: robust.RunResult) -> dict[str, object]:
+    import json
+
+    return dict(json.loads((Path(run.out_dir) / "slam" / "stats.json").read_text()).get("backend", {}))
+
+
+@pytest.mark.parametrize("algorithm", [_map_case("closure", a) for a in ALGORITHMS])
+def test_bar_closure_accepted_in_every_run(ci_suite: robust.RobustResult, algorithm: str) -> None:
+    """Every run (closed track, 2+ laps) accepts exactly one closure and adopts the corrected map."""
+    figs = [(r.case_id, _backend(r)) for r in _runs(ci_suite, algorithm)]
+    bad = [(c, b.get("closures_accepted"), b.get("adoptions")) for c, b in figs
+           if b.get("closures_accepted") != 1 or not b.get("adoptions")]
+    assert not bad, f"runs without one closure and an adoption (case, closures, adoptions): {bad}"
+
+
+@pytest.mark.parametrize("algorithm", [_map_case("map", a) for a in ALGORITHMS])
+def test_bar_map_within_half_a_metre(ci_suite: robust.RobustResult, algorithm: str) -> None:
+    """>= 98 % of the cones within 0.5 m and no off-side cone (small orange apart), in every run."""
+    rows = [(r.case_id, r.row["n_in_radius"] / r.row["n_true"], r.row["n_off_side_except_orange"])
+            for r in _runs(ci_suite, algorithm)]
+    text = ", ".join(f"{c}: {f:.3f} / {o}" for c, f, o in rows)
+    assert all(f >= 0.98 and o == 0 for _, f, o in rows), f"in radius / off side per run: {text}"
+
+
+@pytest.mark.parametrize("algorithm", [_map_case("pose", a) for a in ALGORITHMS])
+def test_bar_pose_rmse_over_the_run(ci_suite: robust.RobustResult, algorithm: str) -> None:
+    """Pose RMSE <= 0.2 m over the whole run, in every run."""
+    rows = [(r.case_id, r.row["pose_rmse_m"]) for r in _runs(ci_suite, algorithm)]
+    text = ", ".join(f"{c}: {v:.2f} m" for c, v in rows)
+    assert all(v <= 0.2 for _, v in rows), f"pose RMSE per run: {text}"

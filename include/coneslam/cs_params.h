@@ -112,6 +112,7 @@ typedef struct {
     double be_slip_sigma_pmps2;
     double be_merge_radius_m;        /* after the solve, cones of one colour this close are one cone */
     uint32_t localise_after_closure; /* 1: the adopted map is fixed (localisation); 0: mapping goes on */
+    double localise_clearance_m;     /* localising, a detection founds a cone only this far from every fixed one */
 
     /* --- map-update message --- */
     double map_update_threshold_m;   /* a landmark is reported UPDATED once it moved more than this */

@@ -255,7 +255,7 @@ typedef struct {
 /* A keyframe: a pose variable of the smoother. */
 typedef struct {
     cs_time_us_t stamp_us;
-    cs_pose_t fe_pose;     /* the front end's pose here (what the map it had then is consistent with) */
+    cs_pose_t fe_pose;     /* the filter's pose here, in the filter's present frame (moved at each adoption) */
     cs_pose_t pose;        /* the variable: initial guess fe_pose, then the solution */
     cs_motion_t odo;       /* odometry from the previous keyframe to this one: the between factor */
     double travel_m;       /* distance driven from the start to here */
@@ -294,6 +294,7 @@ typedef struct {
 typedef enum {
     CS_BE_IDLE = 0,        /* recording */
     CS_BE_PREPARE,         /* order the variables, lay out the profile */
+    CS_BE_EVALUATE,        /* the robust cost of the estimate (at the start, and of each trial step) */
     CS_BE_LINEARISE,       /* evaluate every factor at the current estimate, fill H and g */
     CS_BE_FACTOR,          /* Cholesky of the damped H, a bounded number of rows per frame */
     CS_BE_STEP,            /* solve, update, accept or reject the step */
@@ -304,6 +305,7 @@ typedef enum {
 
 typedef struct {
     /* record */
+    cs_pose_t start;                         /* where the filter was started: the prior of keyframe 0 */
     uint32_t n_kf;
     uint32_t n_obs;
     uint32_t n_lm;
@@ -323,7 +325,11 @@ typedef struct {
     uint32_t hyp_pairs[8 * CS_BE_CLOSE_LOCAL]; /* the refined hypotheses' matches */
     uint32_t pair_local[CS_BE_CLOSE_LOCAL];  /* the accepted hypothesis: local cone i matches stored pair_stored[i] */
     uint32_t pair_stored[CS_BE_CLOSE_LOCAL];
-    /* solver: variables in the elimination order, the profile (skyline) of H, its Cholesky factor */
+    /* solver: the record as the solve took it (recording continues behind it), the variables in the
+     * elimination order, the profile (skyline) of H and its Cholesky factor */
+    uint32_t s_kf;
+    uint32_t s_obs;
+    uint32_t s_lm;
     uint32_t node_kf_n;                      /* nodes: keyframes 0..n_kf-1, then the solved cones */
     uint32_t n_nodes;
     uint32_t node_lm[CS_BE_MAX_LANDMARKS];   /* node n_kf + i -> cone */
@@ -346,7 +352,12 @@ typedef struct {
     double saved_calib[CS_BE_CAL_N];
     /* solver progress */
     cs_be_phase_t phase;
-    uint32_t row_cursor;
+    uint32_t row_cursor;                     /* the factorisation's, re-association's and merge's next row */
+    uint32_t fcursor;                        /* the next factor to evaluate or linearise */
+    uint32_t round_iterations;               /* iterations since the last prepare */
+    bool eval_trial;                         /* the evaluation is of a trial step (else of the start) */
+    double eval_cost;
+    double step_moved_m;
     uint32_t merge_rounds;
     uint32_t merged_n;                       /* cones merged or detections moved in this round so far */
     uint32_t cell_head[4096];                /* solved cones hashed by 2 m cell, for re-association */

@@ -165,6 +165,7 @@ const char *cs_mode_name(cs_mode_t mode);
 /* The back-end's record and its last solve. */
 typedef struct {
     cs_mode_t mode;
+    bool solving;                    /* a solve is running (a bounded slice per frame) or waits to be adopted */
     uint32_t closures_accepted;
     uint32_t closures_rejected;      /* candidates that failed verification (too few matches, ambiguous, residuals) */
     cs_time_us_t closure_stamp_us;   /* frame of the accepted closure (0: none) */
@@ -176,13 +177,15 @@ typedef struct {
     uint32_t keyframes;              /* poses in the record */
     uint32_t landmarks;              /* cones in the record */
     uint32_t observations;           /* range-bearing factors in the record */
+    uint32_t variables;              /* scalar unknowns of the last solve ... */
+    uint32_t profile_entries;        /* ... and the entries of its normal equations' profile (of CS_BE_PROFILE) */
     uint32_t iterations;             /* Gauss-Newton iterations of the last solve */
     uint32_t slices;                 /* frames the last solve was spread over */
     double cost_initial;             /* robust cost before and after the last solve */
     double cost_final;
     double max_correction_m;         /* largest move of a keyframe by the last solve */
     uint64_t record_overflow;        /* keyframes, observations or landmarks not recorded for lack of room */
-    uint64_t frames_not_recorded;    /* frames whose detections were not recorded (a solve was running) */
+    uint64_t frames_solving;         /* frames that ran a slice of a solve */
     uint32_t adoptions;              /* solved maps handed to the filter (the closure's, then one per lap) */
     uint64_t numeric_failures;       /* solves abandoned: factorisation failed or profile over capacity */
     double calib_gyro_bias_radps;    /* calibration residuals the back-end estimated on top of the online ones */

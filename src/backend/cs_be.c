@@ -21,6 +21,7 @@ void cs_be_init(cs_slam_t *slam, cs_pose_t start) {
     be->n_obs = 0;
     be->n_lm = 0;
     memset(&be->kf[0], 0, sizeof be->kf[0]);
+    be->start = start;
     be->kf[0].fe_pose = start;
     be->kf[0].pose = start;
     cs_motion_identity(&be->kf[0].odo);
@@ -125,6 +126,7 @@ static void start_solve(cs_slam_t *slam, double rot_rad, double tx_m, double ty_
     seed_cones(be);
     be->status.mode = CS_MODE_CLOSING;
     be->status.slices = 0;
+    be->status.iterations = 0;
     be->merge_rounds = 0;
     be->phase = CS_BE_PREPARE;
 }
@@ -195,11 +197,35 @@ static void relink(cs_slam_t *slam, uint32_t n) {
     }
 }
 
+/* Keyframes and cones recorded while the solve ran are in the frame the filter had then: move them by
+ * the correction the last solved keyframe got, so the next solve starts from a consistent guess. */
+static void carry_unsolved(cs_be_t *be, const cs_be_kf_t *last) {
+    double s0, c0, s1, c1;
+    cs_sincos(last->fe_pose.yaw_rad, &s0, &c0);
+    cs_sincos(last->pose.yaw_rad, &s1, &c1);
+    double dyaw = cs_wrap_pi(last->pose.yaw_rad - last->fe_pose.yaw_rad);
+    for (uint32_t k = be->s_kf; k < be->n_kf; k++) {
+        cs_pose_t *x = &be->kf[k].pose;
+        double lx = c0 * (x->x_m - last->fe_pose.x_m) + s0 * (x->y_m - last->fe_pose.y_m);
+        double ly = -s0 * (x->x_m - last->fe_pose.x_m) + c0 * (x->y_m - last->fe_pose.y_m);
+        x->x_m = last->pose.x_m + c1 * lx - s1 * ly;
+        x->y_m = last->pose.y_m + s1 * lx + c1 * ly;
+        x->yaw_rad = cs_wrap_pi(x->yaw_rad + dyaw);
+    }
+    for (uint32_t i = be->s_lm; i < be->n_lm; i++) {
+        cs_be_lm_t *m = &be->lm[i];
+        double lx = c0 * (m->x_m - last->fe_pose.x_m) + s0 * (m->y_m - last->fe_pose.y_m);
+        double ly = -s0 * (m->x_m - last->fe_pose.x_m) + c0 * (m->y_m - last->fe_pose.y_m);
+        m->x_m = last->pose.x_m + c1 * lx - s1 * ly;
+        m->y_m = last->pose.y_m + s1 * lx + c1 * ly;
+    }
+}
+
 static void adopt(cs_slam_t *slam, cs_time_us_t stamp_us) {
     cs_be_t *be = &slam->be;
     uint32_t n = corrected_map(slam);
     /* The pose: the solved last keyframe, moved on by what the filter drove since it. */
-    const cs_be_kf_t *k = &be->kf[be->n_kf - 1];
+    const cs_be_kf_t *k = &be->kf[be->s_kf - 1];
     cs_pose_t now = cs_filter_map_pose(slam);
     double s, c;
     cs_sincos(k->fe_pose.yaw_rad, &s, &c);
@@ -210,6 +236,11 @@ static void adopt(cs_slam_t *slam, cs_time_us_t stamp_us) {
     d.dyaw_rad = cs_wrap_pi(now.yaw_rad - k->fe_pose.yaw_rad);
     cs_pose_estimate_t est = slam->estimate;
     est.pose = cs_pose_apply(k->pose, &d);
+    carry_unsolved(be, k);
+    /* The filter is re-anchored on the solution: its frame is the solution's from now on. */
+    for (uint32_t i = 0; i < be->n_kf; i++) {
+        be->kf[i].fe_pose = be->kf[i].pose;
+    }
     bool fix = slam->params.localise_after_closure != 0;
     if (slam->algorithm == CS_ALGO_EKF) {
         cs_ekf_adopt(slam, &est, be->out, n, fix);
@@ -240,14 +271,12 @@ void cs_be_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *moti
     if (!slam->params.be_enabled) {
         return;
     }
-    bool solving = be->phase != CS_BE_IDLE && be->phase != CS_BE_DONE;
-    if (solving || !be->recording) {
-        /* The solver owns the record: the odometry still joins the chain, the detections wait. */
-        double accel = be->pending.accel_mps2 > motion->accel_mps2 ? be->pending.accel_mps2 : motion->accel_mps2;
-        cs_motion_compose(&be->pending, motion);
-        be->pending.accel_mps2 = accel;
-        be->status.frames_not_recorded++;
-    } else if (cs_be_record(slam, stamp_us, motion, obs, n_obs)) {
+    bool solving = be->phase != CS_BE_IDLE;
+    bool new_kf = false;
+    if (be->recording) {
+        new_kf = cs_be_record(slam, stamp_us, motion, obs, n_obs);
+    }
+    if (!solving && new_kf) {
         double travel = be->kf[be->n_kf - 1].travel_m;
         if (be->status.closures_accepted > 0) {
             if (be->status.adoptions > 0 && travel >= be->next_solve_travel_m) {
@@ -261,12 +290,14 @@ void cs_be_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *moti
             if (cs_be_closure_search(slam, &rot, &tx, &ty)) {
                 start_solve(slam, rot, tx, ty);
             }
+            return; /* the search was this frame's work; the solve starts with the next */
         }
     }
     if (be->phase != CS_BE_IDLE && be->phase != CS_BE_DONE) {
+        be->status.frames_solving++;
         (void)cs_be_solve_slice(slam);
+    } else if (be->phase == CS_BE_DONE) {
+        adopt(slam, stamp_us); /* a frame of its own: the filter's map is rebuilt */
     }
-    if (be->phase == CS_BE_DONE) {
-        adopt(slam, stamp_us);
-    }
+    be->status.solving = be->phase != CS_BE_IDLE;
 }

@@ -3,9 +3,6 @@
  * landmark it belongs to (the nearest of its colour within be_record_radius_m at the filter's map
  * pose, so the tie is the filter's own association as its map shows it). */
 #include <string.h>
-#ifdef CS_BE_TRACE
-#include <stdio.h>
-#endif
 
 #include "cs_assoc.h"
 #include "cs_be.h"
@@ -93,9 +90,6 @@ static bool nearest_landmark(const cs_slam_t *slam, const cs_pose_t *pose, const
             found = true;
         }
     }
-#ifdef CS_BE_TRACE
-    fprintf(stderr, "NL %d n=%u r=%.2f\n", found ? 1 : 0, n, o->range_m);
-#endif
     return found;
 }
 

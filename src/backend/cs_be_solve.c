@@ -5,9 +5,6 @@
  * Every phase is resumable so that a frame spends at most be_work_per_frame multiply-adds here. */
 #include <math.h>
 #include <string.h>
-#ifdef CS_BE_TRACE
-#include <stdio.h>
-#endif
 
 #include "cs_be.h"
 #include "cs_math.h"
@@ -55,9 +52,9 @@ double cs_be_dke(const cs_be_t *be, uint32_t k) {
 }
 
 static void prior_pose_residual(const cs_be_t *be, double e[3]) {
-    e[0] = be->kf[0].pose.x_m - be->kf[0].fe_pose.x_m;
-    e[1] = be->kf[0].pose.y_m - be->kf[0].fe_pose.y_m;
-    e[2] = cs_wrap_pi(be->kf[0].pose.yaw_rad - be->kf[0].fe_pose.yaw_rad);
+    e[0] = be->kf[0].pose.x_m - be->start.x_m;
+    e[1] = be->kf[0].pose.y_m - be->start.y_m;
+    e[2] = cs_wrap_pi(be->kf[0].pose.yaw_rad - be->start.yaw_rad);
 }
 
 static void cal_sigmas(const cs_params_t *p, double sig[CS_BE_CAL_N]) {
@@ -67,62 +64,105 @@ static void cal_sigmas(const cs_params_t *p, double sig[CS_BE_CAL_N]) {
     sig[3] = p->be_slip_sigma_pmps2;
 }
 
-double cs_be_cost(const cs_slam_t *slam) {
+/* The priors' cost. */
+static double prior_cost(const cs_slam_t *slam) {
     const cs_be_t *be = &slam->be;
-    const cs_params_t *p = &slam->params;
-    double cost = 0.0, e[3], j1[3][3], j2[3][3], j3[3][CS_BE_CAL_N], w[3][3] = {{1e6, 0, 0}, {0, 1e6, 0}, {0, 0, 1e8}};
+    double e[3], w[3][3] = {{1e6, 0, 0}, {0, 1e6, 0}, {0, 0, 1e8}}, sig[CS_BE_CAL_N];
     prior_pose_residual(be, e);
-    cost += quad3(w, e, 3);
-    double sig[CS_BE_CAL_N];
-    cal_sigmas(p, sig);
+    double cost = quad3(w, e, 3);
+    cal_sigmas(&slam->params, sig);
     for (uint32_t i = 0; i < CAL_N; i++) {
         cost += be->calib[i] * be->calib[i] / (sig[i] * sig[i]);
     }
-    for (uint32_t k = 1; k < be->n_kf; k++) {
+    return cost;
+}
+
+/* Factors are numbered: 0 .. n_kf - 2 the between factors (keyframe f -> f + 1), then the
+ * range-bearing factors in record order. */
+static uint32_t n_factors(const cs_be_t *be) {
+    return be->s_kf - 1u + be->s_obs;
+}
+
+/* One factor's robust cost at the current estimate (0 for a detection of an unsolved cone). */
+static double factor_cost(const cs_slam_t *slam, uint32_t f) {
+    const cs_be_t *be = &slam->be;
+    const cs_params_t *p = &slam->params;
+    double e[3], w[3][3];
+    if (f + 1u < be->s_kf) {
+        uint32_t k = f + 1u;
+        double j1[3][3], j2[3][3], j3[3][CS_BE_CAL_N];
         cs_be_between(&be->kf[k - 1].pose, &be->kf[k].pose, &be->kf[k].odo, cs_be_dke(be, k), be->calib, e, j1, j2, j3);
         cs_be_between_info(p, &be->kf[k].odo, w);
-        cost += quad3(w, e, 3);
+        return quad3(w, e, 3);
     }
-    for (uint32_t o = 0; o < be->n_obs; o++) {
-        const cs_be_obs_t *z = &be->obs[o];
-        if (obs_node(be, z) == NO_NODE) {
-            continue;
-        }
-        const cs_be_lm_t *m = &be->lm[cs_be_root(be, z->lm)];
-        double jx[2][3], jm[2][2], w2[2][2], weight;
-        cs_be_rangebearing(&be->kf[z->kf].pose, m->x_m, m->y_m, z, e, jx, jm);
-        cs_be_rangebearing_info(p, z, w2);
-        double m2 = e[0] * (w2[0][0] * e[0] + w2[0][1] * e[1]) + e[1] * (w2[1][0] * e[0] + w2[1][1] * e[1]);
-        cost += huber(p, m2, &weight);
+    const cs_be_obs_t *z = &be->obs[f - (be->s_kf - 1u)];
+    if (obs_node(be, z) == NO_NODE) {
+        return 0.0;
+    }
+    const cs_be_lm_t *m = &be->lm[cs_be_root(be, z->lm)];
+    double jx[2][3], jm[2][2], w2[2][2], weight;
+    cs_be_rangebearing(&be->kf[z->kf].pose, m->x_m, m->y_m, z, e, jx, jm);
+    cs_be_rangebearing_info(p, z, w2);
+    double m2 = e[0] * (w2[0][0] * e[0] + w2[0][1] * e[1]) + e[1] * (w2[1][0] * e[0] + w2[1][1] * e[1]);
+    return huber(p, m2, &weight);
+}
+
+double cs_be_cost(const cs_slam_t *slam) {
+    double cost = prior_cost(slam);
+    for (uint32_t f = 0; f < n_factors(&slam->be); f++) {
+        cost += factor_cost(slam, f);
     }
     return cost;
+}
+
+/* Work units (about a nanosecond each on this class of CPU, see docs/backend.md): what evaluating and
+ * linearising one factor cost, next to one multiply-add of the factorisation. */
+#define WORK_COST_FACTOR 250.0
+#define WORK_LINEARISE_FACTOR 500.0
+
+/* Sums the cost from factor be->fcursor on within the budget, in factor order (so the sum has the
+ * same bits however it is sliced); true when all were summed into be->eval_cost. */
+static bool evaluate_rows(cs_slam_t *slam, double budget, double *work) {
+    cs_be_t *be = &slam->be;
+    if (be->fcursor == 0) {
+        be->eval_cost = prior_cost(slam);
+    }
+    double spent = 0.0;
+    uint32_t n = n_factors(be);
+    while (be->fcursor < n && spent < budget) {
+        be->eval_cost += factor_cost(slam, be->fcursor++);
+        spent += WORK_COST_FACTOR;
+    }
+    *work += spent;
+    return be->fcursor >= n;
 }
 
 /* ---- prepare: variables, order, profile ------------------------------------------------------ */
 
 static void number_cones(cs_be_t *be) {
-    /* A cone is solved when it and the cones merged into it were seen at least twice. */
-    for (uint32_t i = 0; i < be->n_lm; i++) {
+    /* A cone is solved when the detections tied to it and to the cones merged into it now (re-association
+     * moves detections) number at least two: a cone left with none would be a variable without a factor. */
+    for (uint32_t i = 0; i < be->s_lm; i++) {
         be->node_of_lm[i] = 0;
     }
-    for (uint32_t i = 0; i < be->n_lm; i++) {
-        be->node_of_lm[cs_be_root(be, i)] += be->lm[i].n_obs;
+    for (uint32_t o = 0; o < be->s_obs; o++) {
+        be->node_of_lm[cs_be_root(be, be->obs[o].lm)]++;
     }
-    be->n_nodes = be->n_kf;
-    for (uint32_t i = 0; i < be->n_lm; i++) {
+    be->n_nodes = be->s_kf;
+    for (uint32_t i = 0; i < be->s_lm; i++) {
         if (be->lm[i].merged_into == CS_SLOT_NONE && be->node_of_lm[i] >= 2) {
-            be->node_lm[be->n_nodes - be->n_kf] = i;
+            be->node_lm[be->n_nodes - be->s_kf] = i;
             be->node_of_lm[i] = be->n_nodes++;
         } else {
             be->node_of_lm[i] = NO_NODE;
         }
     }
-    for (uint32_t i = 0; i < be->n_lm; i++) {
+    for (uint32_t i = 0; i < be->s_lm; i++) {
         if (be->lm[i].merged_into != CS_SLOT_NONE) {
             be->node_of_lm[i] = be->node_of_lm[cs_be_root(be, i)];
         }
     }
-    be->node_kf_n = be->n_kf;
+    be->node_kf_n = be->s_kf;
 }
 
 static void build_graph(cs_be_t *be) {
@@ -131,11 +171,11 @@ static void build_graph(cs_be_t *be) {
     for (uint32_t v = 0; v < n; v++) {
         deg[v] = 0;
     }
-    for (uint32_t k = 1; k < be->n_kf; k++) {
+    for (uint32_t k = 1; k < be->s_kf; k++) {
         deg[k - 1]++;
         deg[k]++;
     }
-    for (uint32_t o = 0; o < be->n_obs; o++) {
+    for (uint32_t o = 0; o < be->s_obs; o++) {
         uint32_t c = obs_node(be, &be->obs[o]);
         if (c != NO_NODE) {
             deg[be->obs[o].kf]++;
@@ -147,11 +187,11 @@ static void build_graph(cs_be_t *be) {
         be->adj_start[v + 1] = be->adj_start[v] + deg[v];
         deg[v] = be->adj_start[v];
     }
-    for (uint32_t k = 1; k < be->n_kf; k++) {
+    for (uint32_t k = 1; k < be->s_kf; k++) {
         be->adj[deg[k - 1]++] = k;
         be->adj[deg[k]++] = k - 1;
     }
-    for (uint32_t o = 0; o < be->n_obs; o++) {
+    for (uint32_t o = 0; o < be->s_obs; o++) {
         uint32_t c = obs_node(be, &be->obs[o]);
         if (c != NO_NODE) {
             be->adj[deg[be->obs[o].kf]++] = c;
@@ -205,19 +245,23 @@ static void abandon(cs_slam_t *slam) {
 
 static void prepare(cs_slam_t *slam) {
     cs_be_t *be = &slam->be;
+    /* The solve works on the record as it is now; recording goes on behind it. */
+    be->s_kf = be->n_kf;
+    be->s_obs = be->n_obs;
+    be->s_lm = be->n_lm;
     number_cones(be);
     build_graph(be);
     if (!layout(be)) {
         abandon(slam);
         return;
     }
+    be->status.variables = be->n_var;
+    be->status.profile_entries = be->row_ptr[be->n_var];
     be->lambda = 1e-4;
-    be->cost = cs_be_cost(slam);
-    if (be->merge_rounds == 0) {
-        be->status.cost_initial = be->cost;
-        be->status.iterations = 0;
-    }
-    be->phase = CS_BE_LINEARISE;
+    be->round_iterations = 0;
+    be->fcursor = 0;
+    be->eval_trial = false;
+    be->phase = CS_BE_EVALUATE;
 }
 
 /* ---- linearise ------------------------------------------------------------------------------- */
@@ -261,50 +305,45 @@ static void accumulate(cs_be_t *be, uint32_t rdim, const double *e, const double
     }
 }
 
-static void linearise_between(cs_slam_t *slam) {
+static void linearise_between(cs_slam_t *slam, uint32_t k) {
     cs_be_t *be = &slam->be;
-    for (uint32_t k = 1; k < be->n_kf; k++) {
-        double e[3], ji[3][3], jj[3][3], jc[3][CS_BE_CAL_N], w[3][3], jac[3][MAX_COLS];
-        cs_be_between(&be->kf[k - 1].pose, &be->kf[k].pose, &be->kf[k].odo, cs_be_dke(be, k), be->calib, e, ji, jj, jc);
-        cs_be_between_info(&slam->params, &be->kf[k].odo, w);
-        for (uint32_t r = 0; r < 3; r++) {
-            for (uint32_t c = 0; c < 3; c++) {
-                jac[r][c] = ji[r][c];
-                jac[r][3 + c] = jj[r][c];
-            }
-            for (uint32_t c = 0; c < CAL_N; c++) {
-                jac[r][6 + c] = jc[r][c];
-            }
+    double e[3], ji[3][3], jj[3][3], jc[3][CS_BE_CAL_N], w[3][3], jac[3][MAX_COLS];
+    cs_be_between(&be->kf[k - 1].pose, &be->kf[k].pose, &be->kf[k].odo, cs_be_dke(be, k), be->calib, e, ji, jj, jc);
+    cs_be_between_info(&slam->params, &be->kf[k].odo, w);
+    for (uint32_t r = 0; r < 3; r++) {
+        for (uint32_t c = 0; c < 3; c++) {
+            jac[r][c] = ji[r][c];
+            jac[r][3 + c] = jj[r][c];
         }
-        uint32_t var[3] = {be->var_of[k - 1], be->var_of[k], cal_var(be)}, dim[3] = {3, 3, CAL_N};
-        accumulate(be, 3, e, &w[0][0], 1.0, 3, var, dim, jac);
+        for (uint32_t c = 0; c < CAL_N; c++) {
+            jac[r][6 + c] = jc[r][c];
+        }
     }
+    uint32_t var[3] = {be->var_of[k - 1], be->var_of[k], cal_var(be)}, dim[3] = {3, 3, CAL_N};
+    accumulate(be, 3, e, &w[0][0], 1.0, 3, var, dim, jac);
 }
 
-static void linearise_rangebearing(cs_slam_t *slam) {
+static void linearise_rangebearing(cs_slam_t *slam, const cs_be_obs_t *z) {
     cs_be_t *be = &slam->be;
-    for (uint32_t o = 0; o < be->n_obs; o++) {
-        const cs_be_obs_t *z = &be->obs[o];
-        uint32_t node = obs_node(be, z);
-        if (node == NO_NODE) {
-            continue;
-        }
-        const cs_be_lm_t *m = &be->lm[cs_be_root(be, z->lm)];
-        double e[3] = {0}, jx[2][3], jm[2][2], w[2][2], weight, jac[3][MAX_COLS];
-        cs_be_rangebearing(&be->kf[z->kf].pose, m->x_m, m->y_m, z, e, jx, jm);
-        cs_be_rangebearing_info(&slam->params, z, w);
-        double m2 = e[0] * (w[0][0] * e[0] + w[0][1] * e[1]) + e[1] * (w[1][0] * e[0] + w[1][1] * e[1]);
-        (void)huber(&slam->params, m2, &weight);
-        for (uint32_t r = 0; r < 2; r++) {
-            for (uint32_t c = 0; c < 3; c++) {
-                jac[r][c] = jx[r][c];
-            }
-            jac[r][3] = jm[r][0];
-            jac[r][4] = jm[r][1];
-        }
-        uint32_t var[2] = {be->var_of[z->kf], be->var_of[node]}, dim[2] = {3, 2};
-        accumulate(be, 2, e, &w[0][0], weight, 2, var, dim, jac);
+    uint32_t node = obs_node(be, z);
+    if (node == NO_NODE) {
+        return;
     }
+    const cs_be_lm_t *m = &be->lm[cs_be_root(be, z->lm)];
+    double e[3] = {0}, jx[2][3], jm[2][2], w[2][2], weight, jac[3][MAX_COLS];
+    cs_be_rangebearing(&be->kf[z->kf].pose, m->x_m, m->y_m, z, e, jx, jm);
+    cs_be_rangebearing_info(&slam->params, z, w);
+    double m2 = e[0] * (w[0][0] * e[0] + w[0][1] * e[1]) + e[1] * (w[1][0] * e[0] + w[1][1] * e[1]);
+    (void)huber(&slam->params, m2, &weight);
+    for (uint32_t r = 0; r < 2; r++) {
+        for (uint32_t c = 0; c < 3; c++) {
+            jac[r][c] = jx[r][c];
+        }
+        jac[r][3] = jm[r][0];
+        jac[r][4] = jm[r][1];
+    }
+    uint32_t var[2] = {be->var_of[z->kf], be->var_of[node]}, dim[2] = {3, 2};
+    accumulate(be, 2, e, &w[0][0], weight, 2, var, dim, jac);
 }
 
 static void linearise_priors(cs_slam_t *slam) {
@@ -323,19 +362,36 @@ static void linearise_priors(cs_slam_t *slam) {
     }
 }
 
-static void linearise(cs_slam_t *slam, double *work) {
+/* Fills H and g from factor be->fcursor on within the budget (the first call clears them and adds the
+ * priors); when every factor is in, damps the diagonal and hands over to the factorisation. */
+static void linearise_rows(cs_slam_t *slam, double budget, double *work) {
     cs_be_t *be = &slam->be;
     uint32_t entries = be->row_ptr[be->n_var];
-    memset(be->h, 0, (size_t)entries * sizeof be->h[0]);
-    memset(be->g, 0, (size_t)be->n_var * sizeof be->g[0]);
-    linearise_priors(slam);
-    linearise_between(slam);
-    linearise_rangebearing(slam);
+    if (be->fcursor == 0) {
+        memset(be->h, 0, (size_t)entries * sizeof be->h[0]);
+        memset(be->g, 0, (size_t)be->n_var * sizeof be->g[0]);
+        linearise_priors(slam);
+        *work += 0.25 * (double)entries;
+    }
+    double spent = 0.0;
+    uint32_t n = n_factors(be);
+    while (be->fcursor < n && spent < budget) {
+        uint32_t f = be->fcursor++;
+        if (f + 1u < be->s_kf) {
+            linearise_between(slam, f + 1u);
+        } else {
+            linearise_rangebearing(slam, &be->obs[f - (be->s_kf - 1u)]);
+        }
+        spent += WORK_LINEARISE_FACTOR;
+    }
+    *work += spent;
+    if (be->fcursor < n) {
+        return;
+    }
     /* Marquardt damping: scale-free, and the priors keep every diagonal positive. */
     for (uint32_t i = 0; i < be->n_var; i++) {
         *cs_sky_at(be->h, be->row_ptr, be->first_col, i, i) *= 1.0 + be->lambda;
     }
-    *work += (double)entries + 100.0 * (double)(be->n_obs + be->n_kf);
     be->row_cursor = 0;
     be->phase = CS_BE_FACTOR;
 }
@@ -343,10 +399,10 @@ static void linearise(cs_slam_t *slam, double *work) {
 /* ---- step ------------------------------------------------------------------------------------ */
 
 static void save(cs_be_t *be) {
-    for (uint32_t k = 0; k < be->n_kf; k++) {
+    for (uint32_t k = 0; k < be->s_kf; k++) {
         be->saved_pose[k] = be->kf[k].pose;
     }
-    for (uint32_t i = 0; i < be->n_lm; i++) {
+    for (uint32_t i = 0; i < be->s_lm; i++) {
         be->saved_lm[i][0] = be->lm[i].x_m;
         be->saved_lm[i][1] = be->lm[i].y_m;
     }
@@ -354,10 +410,10 @@ static void save(cs_be_t *be) {
 }
 
 static void restore(cs_be_t *be) {
-    for (uint32_t k = 0; k < be->n_kf; k++) {
+    for (uint32_t k = 0; k < be->s_kf; k++) {
         be->kf[k].pose = be->saved_pose[k];
     }
-    for (uint32_t i = 0; i < be->n_lm; i++) {
+    for (uint32_t i = 0; i < be->s_lm; i++) {
         be->lm[i].x_m = be->saved_lm[i][0];
         be->lm[i].y_m = be->saved_lm[i][1];
     }
@@ -367,7 +423,7 @@ static void restore(cs_be_t *be) {
 /* Applies dx; returns the largest position change of a keyframe. */
 static double apply(cs_be_t *be) {
     double max_m = 0.0;
-    for (uint32_t k = 0; k < be->n_kf; k++) {
+    for (uint32_t k = 0; k < be->s_kf; k++) {
         const double *d = &be->dx[be->var_of[k]];
         be->kf[k].pose.x_m += d[0];
         be->kf[k].pose.y_m += d[1];
@@ -387,11 +443,13 @@ static double apply(cs_be_t *be) {
 }
 
 static void end_iterations(cs_be_t *be) {
+    be->round_iterations = 0;
     be->phase = CS_BE_REASSOCIATE;
     be->row_cursor = 0;
     be->merged_n = 0;
 }
 
+/* Solves for the step and applies it (the old estimate kept); its cost is evaluated next. */
 static void step(cs_slam_t *slam, double *work) {
     cs_be_t *be = &slam->be;
     for (uint32_t i = 0; i < be->n_var; i++) {
@@ -399,29 +457,57 @@ static void step(cs_slam_t *slam, double *work) {
     }
     cs_sky_solve(be->h, be->row_ptr, be->first_col, be->n_var, be->dx);
     save(be);
-    double moved_m = apply(be);
-    double cost = cs_be_cost(slam);
-    *work += 2.0 * (double)be->row_ptr[be->n_var] + 50.0 * (double)(be->n_obs + be->n_kf);
+    be->step_moved_m = apply(be);
+    *work += 2.0 * (double)be->row_ptr[be->n_var] + 10.0 * (double)(be->s_kf + be->s_lm);
+    be->fcursor = 0;
+    be->eval_trial = true;
+    be->phase = CS_BE_EVALUATE;
+}
+
+/* Accepts or rejects the step just evaluated (Levenberg-Marquardt), then iterates or ends. */
+static void decide(cs_slam_t *slam) {
+    cs_be_t *be = &slam->be;
+    double cost = be->eval_cost;
     be->status.iterations++;
-#ifdef CS_BE_TRACE
-    fprintf(stderr, "it %u cost %.6g -> %.6g lambda %.1e moved %.3e cal %.6g %.6g %.6g\n", be->status.iterations, be->cost,
-            cost, be->lambda, moved_m, be->calib[0], be->calib[1], be->calib[2]);
-#endif
     bool converged;
     if (cost < be->cost) {
-        converged = be->cost - cost < 1e-6 * be->cost || moved_m < 1e-5;
+        /* Converged: no keyframe moved by a millimetre, or the cost fell by less than 1e-4 of itself with
+         * no keyframe moving 5 cm (a long step that gains little is a valley being crawled, not the end),
+         * or by less than 1e-6 of itself. */
+        double drop = be->cost - cost;
+        converged = be->step_moved_m < 1e-3 || (drop < 1e-4 * be->cost && be->step_moved_m < 0.05) ||
+                    drop < 1e-6 * be->cost;
         be->cost = cost;
         be->lambda = be->lambda * 0.1 > 1e-9 ? be->lambda * 0.1 : 1e-9;
     } else {
         restore(be);
         be->lambda *= 10.0;
-        converged = be->lambda > 1e8 || moved_m < 1e-5;
+        converged = be->lambda > 1e8 || be->step_moved_m < 1e-3;
     }
-    if (converged || be->status.iterations >= slam->params.be_max_iterations * (be->merge_rounds + 1u)) {
+    if (converged || ++be->round_iterations >= slam->params.be_max_iterations) {
         end_iterations(be);
     } else {
+        be->fcursor = 0;
         be->phase = CS_BE_LINEARISE;
     }
+}
+
+/* The cost of the estimate: the start of a solve, or a trial step. */
+static void evaluate(cs_slam_t *slam, double budget, double *work) {
+    cs_be_t *be = &slam->be;
+    if (!evaluate_rows(slam, budget, work)) {
+        return;
+    }
+    if (be->eval_trial) {
+        decide(slam);
+        return;
+    }
+    be->cost = be->eval_cost;
+    if (be->merge_rounds == 0) {
+        be->status.cost_initial = be->cost;
+    }
+    be->fcursor = 0;
+    be->phase = CS_BE_LINEARISE;
 }
 
 /* ---- merge and finish ------------------------------------------------------------------------ */
@@ -473,10 +559,10 @@ static bool reassociate_rows(cs_slam_t *slam, double budget, double *work, uint3
     cs_be_t *be = &slam->be;
     if (be->row_cursor == 0) {
         hash_cones(be);
-        *work += (double)be->n_lm;
+        *work += (double)be->s_lm;
     }
     double spent = 0.0;
-    while (be->row_cursor < be->n_obs && spent < budget) {
+    while (be->row_cursor < be->s_obs && spent < budget) {
         cs_be_obs_t *z = &be->obs[be->row_cursor++];
         uint32_t cur = cs_be_root(be, z->lm);
         if (be->node_of_lm[cur] == NO_NODE) {
@@ -491,7 +577,7 @@ static bool reassociate_rows(cs_slam_t *slam, double budget, double *work, uint3
         for (int dx = -1; dx <= 1; dx++) {
             for (int dy = -1; dy <= 1; dy++) {
                 uint32_t cell = cell_of(wx + dx * CELL_M, wy + dy * CELL_M);
-                for (uint32_t i = be->cell_head[cell], guard = 0; i != CS_SLOT_NONE && guard < be->n_lm;
+                for (uint32_t i = be->cell_head[cell], guard = 0; i != CS_SLOT_NONE && guard < be->s_lm;
                      i = be->cell_next[i], guard++) {
                     if (i == cur || !tag_fits(z->tag, &be->lm[i])) {
                         continue;
@@ -514,7 +600,7 @@ static bool reassociate_rows(cs_slam_t *slam, double budget, double *work, uint3
         spent += 60.0;
     }
     *work += spent;
-    return be->row_cursor >= be->n_obs;
+    return be->row_cursor >= be->s_obs;
 }
 
 /* Merges solved cones the solution put within be_merge_radius_m of each other, a bounded number of
@@ -554,11 +640,11 @@ static bool merge_rows(cs_slam_t *slam, double budget, double *work, uint32_t *m
  * filter (conditional on the poses: a lower bound, floored by the filter). */
 static void cone_information(cs_slam_t *slam) {
     cs_be_t *be = &slam->be;
-    for (uint32_t i = 0; i < be->n_lm; i++) {
+    for (uint32_t i = 0; i < be->s_lm; i++) {
         be->lm[i].info[0] = be->lm[i].info[1] = be->lm[i].info[2] = 0.0;
         be->lm[i].n_total = 0;
     }
-    for (uint32_t o = 0; o < be->n_obs; o++) {
+    for (uint32_t o = 0; o < be->s_obs; o++) {
         const cs_be_obs_t *z = &be->obs[o];
         if (obs_node(be, z) == NO_NODE) {
             continue;
@@ -594,28 +680,13 @@ static void finish(cs_slam_t *slam) {
     be->status.calib_speed_scale = be->calib[2];
     be->status.calib_slip_pmps2 = be->calib[3];
     double max_m = 0.0;
-    for (uint32_t k = 0; k < be->n_kf; k++) {
+    for (uint32_t k = 0; k < be->s_kf; k++) {
         double dx = be->kf[k].pose.x_m - be->kf[k].fe_pose.x_m, dy = be->kf[k].pose.y_m - be->kf[k].fe_pose.y_m;
         double m = dx * dx + dy * dy;
         max_m = m > max_m ? m : max_m;
     }
     be->status.max_correction_m = cs_sqrt(max_m);
     be->phase = CS_BE_DONE;
-#ifdef CS_BE_TRACE
-    for (uint32_t k = 0; k < be->n_kf; k++) {
-        const cs_motion_t *z = &be->kf[k].odo;
-        fprintf(stderr, "KF %lld %.6f %.6f %.6f %.6f %.6f %.6f %.3f %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g\n",
-                (long long)be->kf[k].stamp_us, be->kf[k].pose.x_m, be->kf[k].pose.y_m, be->kf[k].pose.yaw_rad,
-                be->kf[k].fe_pose.x_m, be->kf[k].fe_pose.y_m, be->kf[k].fe_pose.yaw_rad, be->kf[k].travel_m, z->dx_m,
-                z->dy_m, z->dyaw_rad, z->dist_m, z->dt_s, z->turn_rad, z->yaw_var_rad2, z->accel_mps2);
-    }
-    for (uint32_t o = 0; o < be->n_obs; o++) {
-        const cs_be_obs_t *z = &be->obs[o];
-        uint32_t r = cs_be_root(be, z->lm);
-        fprintf(stderr, "OB %u %u %u %.9g %.9g %.9g %.6f %.6f %u %.9g\n", z->kf, z->lm, r, z->x_m, z->y_m, z->range_m,
-                be->lm[r].x_m, be->lm[r].y_m, (unsigned)cs_be_lm_tag(&be->lm[r]), z->bearing_rad);
-    }
-#endif
 }
 
 bool cs_be_solve_slice(cs_slam_t *slam) {
@@ -628,10 +699,13 @@ bool cs_be_solve_slice(cs_slam_t *slam) {
         switch (be->phase) {
         case CS_BE_PREPARE:
             prepare(slam);
-            work += 20.0 * (double)(be->n_obs + be->n_kf + be->n_lm);
+            work += 20.0 * (double)(be->s_obs + be->s_kf + be->s_lm);
+            break;
+        case CS_BE_EVALUATE:
+            evaluate(slam, budget - work, &work);
             break;
         case CS_BE_LINEARISE:
-            linearise(slam, &work);
+            linearise_rows(slam, budget - work, &work);
             break;
         case CS_BE_FACTOR: {
             cs_status_t st = cs_sky_factor(be->h, be->row_ptr, be->first_col, be->n_var, &be->row_cursor,
@@ -645,6 +719,7 @@ bool cs_be_solve_slice(cs_slam_t *slam) {
                 if (be->lambda > 1e8) {
                     end_iterations(be);
                 } else {
+                    be->fcursor = 0;
                     be->phase = CS_BE_LINEARISE;
                 }
                 be->row_cursor = 0;

@@ -6,7 +6,7 @@
 uint8 MODE_STARTING=0
 # SLAM: building the map
 uint8 MODE_MAPPING=1
-# map frozen after lap closure, localising only
+# localising on the corrected map after lap closure (backend_mode LOCALISING)
 uint8 MODE_LOCALISATION=2
 # fed from a recorded run, not live inputs
 uint8 MODE_REPLAY=3
@@ -48,6 +48,13 @@ uint32 FAULT_CAN_DOWN=65536
 uint32 FAULT_WHEEL_SILENT=131072
 # bit 18: the steering angle is what is silent (with CAN_SILENT)
 uint32 FAULT_STEER_SILENT=262144
+# backend_mode: what the lap-closure back-end is doing with the map (the values of cs_mode_t)
+# building the map; no lap closure accepted yet
+uint8 BACKEND_MAPPING=0
+# a closure was accepted; the lap is being smoothed (a bounded slice per frame)
+uint8 BACKEND_CLOSING=1
+# the corrected map was adopted: the pose is tracked against it
+uint8 BACKEND_LOCALISING=2
 
 # stamp: node clock at publication; frame "map"
 std_msgs/Header header
@@ -93,3 +100,23 @@ uint64 cones_rejected_future
 uint64 cones_rejected_core
 # Status_Constants::FAULT_* bits
 uint32 faults
+# lap-closure back-end (cs_slam_backend_status)
+# Status_Constants::BACKEND_*
+uint8 backend_mode
+uint32 closures_accepted
+# candidates that failed verification
+uint32 closures_rejected
+# stamp of the frame that accepted it (cones' clock), us; 0: none
+int64 closure_stamp_us
+# cones matched between the returning car and the stored map
+uint32 closure_matches
+# drift the closure found: translation, m
+float64 closure_shift_m
+# and rotation, rad
+float64 closure_rot_rad
+# residual of the matched cones after that fit, m
+float64 closure_rms_m
+# corrected maps adopted: the closure's, then one per re-solve
+uint32 adoptions
+# stamp of the frame of the last adoption, us; 0: none
+int64 adopted_stamp_us
