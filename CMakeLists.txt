@@ -21,7 +21,9 @@ endif()
 set(CS_WARNINGS -Wall -Wextra -Wpedantic -Wshadow -Wconversion -Wdouble-promotion -Werror)
 set(CS_FP_FLAGS -ffp-contract=off -fno-fast-math)
 if(CS_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  # -O1: unoptimised Eigen is ~100x slower (the EKF's joint-state updates), and -O1 is what ASan's own
+  # documentation recommends; asserts stay on (Debug, no NDEBUG).
+  add_compile_options(-O1 -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
   add_link_options(-fsanitize=address,undefined)
 endif()
 

@@ -28,6 +28,9 @@ target_link_libraries(test_slam PRIVATE cs_scene)
 # EKF SLAM: Joseph-form numerics, frozen landmarks beyond the joint state (1000 cones), map adoption.
 cs_add_test(test_ekf)
 target_link_libraries(test_ekf PRIVATE cs_scene)
+if(CS_SANITIZE)
+  target_compile_definitions(test_ekf PRIVATE CS_TEST_SANITIZED)
+endif()
 
 # Zero heap calls from init to the end of a long run (the sanitizers own the allocator: skip there).
 if(NOT CS_SANITIZE)

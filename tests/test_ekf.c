@@ -91,6 +91,15 @@ static void start(cs_params_t *p) {
 
 static uint32_t map_snapshot(cs_landmark_t *out);
 
+/* The sanitizer build (-O1, instrumented: several times slower) maps fewer cones
+ * (still past the joint state's capacity, so that freezing runs under the sanitizers) and skips the
+ * timing. */
+#ifdef CS_TEST_SANITIZED
+#define BIG_CONES 320u
+#else
+#define BIG_CONES 1000u
+#endif
+
 static void joseph_keeps_p_psd(void) {
     build(4.0, 0, 5.0);
     cs_params_t p;
@@ -172,7 +181,7 @@ static void forced_numeric_failure_is_counted(void) {
  * over the 1.5 km lap, so cones are matched within a wide radius; the accuracy of the map is not the
  * point here, and closing a lap of that drift is the back-end's job.) */
 static void thousand_cones_map_without_overflow(void) {
-    build(1.0, 1000, 10.0);
+    build(1.0, BIG_CONES, 10.0);
     cs_params_t p;
     start(&p);
     uint32_t frames = cs_scene_run(&g_scene, &g_slam, NULL, NULL, NULL, NULL, 0);
@@ -193,7 +202,7 @@ static void thousand_cones_map_without_overflow(void) {
            g_scene.n_cones, frames, n, e->n_lm, e->n_frozen, near.matched, wide.matched,
            (unsigned long long)c->landmark_capacity_overflow, (unsigned long long)c->numeric_failures,
            (unsigned long long)c->ambiguous_ignored);
-    CS_CHECK(g_scene.n_cones >= 1000);
+    CS_CHECK(g_scene.n_cones >= BIG_CONES);
     CS_CHECK_EQ_INT(c->landmark_capacity_overflow, 0);
     CS_CHECK_EQ_INT(c->numeric_failures, 0);
     CS_CHECK(e->n_lm <= p.ekf_max_landmarks);
@@ -397,6 +406,10 @@ static int cmp_double(const void *a, const void *b) {
 static double g_lat_us[20000];
 
 static void time_per_frame_600_cones(void) {
+#ifdef CS_TEST_SANITIZED
+    printf("  (timing skipped in the sanitizer build)\n");
+    return;
+#endif
     build(1.0, 600, 10.0);
     cs_params_t p;
     start(&p);
