@@ -126,7 +126,7 @@ static const cs_param_info_t k_table[] = {
         "between factors: the motion noise's variances times this"),
     P_U("backend", be_max_iterations, "1", 10.0, 1.0, 1000.0,
         "Levenberg-Marquardt iterations per round of a solve (a round ends with re-association and merging)"),
-    P_D("backend", be_work_per_frame, "1", 1e6, 1e4, 1e10,
+    P_D("backend", be_work_per_frame, "1", 5e5, 1e4, 1e10,
         "multiply-adds the solver may spend per frame (its real-time slice)"),
     P_D("backend", be_huber_k, "1", 2.0, 0.1, 100.0, "range-bearing factors: Huber threshold in sigmas"),
     P_D("backend", be_gyro_bias_sigma_radps, "rad/s", 0.005, 1e-6, 1.0,

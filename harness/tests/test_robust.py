@@ -184,10 +184,10 @@ MEASURED_MAP: dict[tuple[str, str], dict[str, object]] = {
     ("closure", "fastslam2"): {"met": False, "figures": "no closure in 3 of 7 runs (gen1000, gen1002, gen1003: the "
                                                         "front end's map of the start too far off to match)"},
     ("closure", "ekf"): {"met": True, "figures": "7 of 7 runs closed and adopted"},
-    ("map", "fastslam2"): {"met": False, "figures": "in radius per run 0.165-1.000 (median 0.832), off side 1-235; "
-                                                    "1 of 7 runs >= 0.98 with 0 off side"},
-    ("map", "ekf"): {"met": False, "figures": "in radius per run 0.624-1.000 (median 0.992), off side 0-64; 2 of 7 runs "
-                                              "with 0 off side, 5 of 7 >= 0.98"},
+    ("map", "fastslam2"): {"met": False, "figures": "in radius per run 0.165-1.000 (median 0.774), off side 2-235; "
+                                                    "0 of 7 runs >= 0.98 with 0 off side"},
+    ("map", "ekf"): {"met": False, "figures": "in radius per run 0.606-1.000 (median 0.993), off side 0-67; 2 of 7 runs "
+                                              ">= 0.98 with 0 off side"},
     ("pose", "fastslam2"): {"met": False, "figures": "pose RMSE per run 0.38-2.50 m (median 0.73 m)"},
     ("pose", "ekf"): {"met": False, "figures": "pose RMSE per run 0.38-1.11 m (median 0.49 m)"},
 }
