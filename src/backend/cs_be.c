@@ -93,12 +93,11 @@ static void seed_cones(cs_be_t *be) {
     }
     for (uint32_t o = 0; o < be->n_obs; o++) {
         const cs_be_obs_t *z = &be->obs[o];
-        const cs_pose_t *x = &be->kf[z->kf].pose;
         cs_be_lm_t *m = &be->lm[cs_be_root(be, z->lm)];
-        double s, c;
-        cs_sincos(x->yaw_rad, &s, &c);
-        m->x_m += x->x_m + c * z->x_m - s * z->y_m;
-        m->y_m += x->y_m + s * z->x_m + c * z->y_m;
+        double wx, wy;
+        cs_be_obs_world(be, z, &wx, &wy);
+        m->x_m += wx;
+        m->y_m += wy;
         m->info[0] += 1.0;
     }
     for (uint32_t i = 0; i < be->n_lm; i++) {
@@ -199,25 +198,26 @@ static void relink(cs_slam_t *slam, uint32_t n) {
 
 /* Keyframes and cones recorded while the solve ran are in the frame the filter had then: move them by
  * the correction the last solved keyframe got, so the next solve starts from a consistent guess. */
-static void carry_unsolved(cs_be_t *be, const cs_be_kf_t *last) {
+/* A point moved from the filter's frame at keyframe `last` onto the solution there. */
+static void reanchor(const cs_be_kf_t *last, double *x_m, double *y_m) {
     double s0, c0, s1, c1;
     cs_sincos(last->fe_pose.yaw_rad, &s0, &c0);
     cs_sincos(last->pose.yaw_rad, &s1, &c1);
+    double lx = c0 * (*x_m - last->fe_pose.x_m) + s0 * (*y_m - last->fe_pose.y_m);
+    double ly = -s0 * (*x_m - last->fe_pose.x_m) + c0 * (*y_m - last->fe_pose.y_m);
+    *x_m = last->pose.x_m + c1 * lx - s1 * ly;
+    *y_m = last->pose.y_m + s1 * lx + c1 * ly;
+}
+
+static void carry_unsolved(cs_be_t *be, const cs_be_kf_t *last) {
     double dyaw = cs_wrap_pi(last->pose.yaw_rad - last->fe_pose.yaw_rad);
     for (uint32_t k = be->s_kf; k < be->n_kf; k++) {
         cs_pose_t *x = &be->kf[k].pose;
-        double lx = c0 * (x->x_m - last->fe_pose.x_m) + s0 * (x->y_m - last->fe_pose.y_m);
-        double ly = -s0 * (x->x_m - last->fe_pose.x_m) + c0 * (x->y_m - last->fe_pose.y_m);
-        x->x_m = last->pose.x_m + c1 * lx - s1 * ly;
-        x->y_m = last->pose.y_m + s1 * lx + c1 * ly;
+        reanchor(last, &x->x_m, &x->y_m);
         x->yaw_rad = cs_wrap_pi(x->yaw_rad + dyaw);
     }
     for (uint32_t i = be->s_lm; i < be->n_lm; i++) {
-        cs_be_lm_t *m = &be->lm[i];
-        double lx = c0 * (m->x_m - last->fe_pose.x_m) + s0 * (m->y_m - last->fe_pose.y_m);
-        double ly = -s0 * (m->x_m - last->fe_pose.x_m) + c0 * (m->y_m - last->fe_pose.y_m);
-        m->x_m = last->pose.x_m + c1 * lx - s1 * ly;
-        m->y_m = last->pose.y_m + s1 * lx + c1 * ly;
+        reanchor(last, &be->lm[i].x_m, &be->lm[i].y_m);
     }
 }
 

@@ -26,6 +26,8 @@ uint32_t cs_be_root(const cs_be_t *be, uint32_t lm);
 /* The filter's current position of a record cone (false when the filter no longer holds it). */
 bool cs_be_fe_position(const cs_slam_t *slam, const cs_be_lm_t *lm, double *x_m, double *y_m);
 cs_tag_t cs_be_lm_tag(const cs_be_lm_t *lm);
+/* Where a detection puts its cone, seen from its keyframe's current estimate. */
+void cs_be_obs_world(const cs_be_t *be, const cs_be_obs_t *z, double *x_m, double *y_m);
 
 /* ---- cs_be_closure.c ------------------------------------------------------------------------ */
 /* Searches the last keyframe's surroundings for a closure. On acceptance fills be->pair_local /

@@ -19,6 +19,14 @@ uint32_t cs_be_root(const cs_be_t *be, uint32_t lm) {
     return lm;
 }
 
+void cs_be_obs_world(const cs_be_t *be, const cs_be_obs_t *z, double *x_m, double *y_m) {
+    const cs_pose_t *x = &be->kf[z->kf].pose;
+    double s, c;
+    cs_sincos(x->yaw_rad, &s, &c);
+    *x_m = x->x_m + c * z->x_m - s * z->y_m;
+    *y_m = x->y_m + s * z->x_m + c * z->y_m;
+}
+
 cs_tag_t cs_be_lm_tag(const cs_be_lm_t *lm) {
     uint32_t best = 0;
     for (uint32_t t = 1; t < 4; t++) {

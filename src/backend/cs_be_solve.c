@@ -6,6 +6,7 @@
 #include <math.h>
 #include <string.h>
 
+#include "cs_assoc.h"
 #include "cs_be.h"
 #include "cs_math.h"
 #include "cs_sky.h"
@@ -512,11 +513,6 @@ static void evaluate(cs_slam_t *slam, double budget, double *work) {
 
 /* ---- merge and finish ------------------------------------------------------------------------ */
 
-static bool same_colour(const cs_be_lm_t *a, const cs_be_lm_t *b) {
-    cs_tag_t ta = cs_be_lm_tag(a), tb = cs_be_lm_tag(b);
-    return ta == tb || ta == CS_TAG_UNKNOWN || tb == CS_TAG_UNKNOWN;
-}
-
 /* ---- re-association ------------------------------------------------------------------------- */
 
 #define CELL_N 4096u
@@ -539,9 +535,9 @@ static void hash_cones(cs_be_t *be) {
     }
 }
 
+/* The filter's colour rule (unknown matches any): a detection against a solved cone's vote. */
 static bool tag_fits(uint8_t obs_tag, const cs_be_lm_t *m) {
-    cs_tag_t t = cs_be_lm_tag(m);
-    return obs_tag == CS_TAG_UNKNOWN || t == CS_TAG_UNKNOWN || obs_tag == (uint8_t)t;
+    return cs_tag_compatible((cs_tag_t)obs_tag, cs_be_lm_tag(m));
 }
 
 /* The detection's Mahalanobis^2 to a cone from its keyframe's solved pose. */
@@ -570,10 +566,8 @@ static bool reassociate_rows(cs_slam_t *slam, double budget, double *work, uint3
         }
         double d2_cur = obs_d2(slam, z, &be->lm[cur]), best_d2 = d2_cur;
         uint32_t best = cur;
-        const cs_pose_t *x = &be->kf[z->kf].pose;
-        double s, c;
-        cs_sincos(x->yaw_rad, &s, &c);
-        double wx = x->x_m + c * z->x_m - s * z->y_m, wy = x->y_m + s * z->x_m + c * z->y_m;
+        double wx, wy;
+        cs_be_obs_world(be, z, &wx, &wy);
         for (int dx = -1; dx <= 1; dx++) {
             for (int dy = -1; dy <= 1; dy++) {
                 uint32_t cell = cell_of(wx + dx * CELL_M, wy + dy * CELL_M);
@@ -616,7 +610,7 @@ static bool merge_rows(cs_slam_t *slam, double budget, double *work, uint32_t *m
             uint32_t bi = be->node_lm[j];
             cs_be_lm_t *b = &be->lm[bi];
             double dx = a->x_m - b->x_m, dy = a->y_m - b->y_m;
-            if (b->merged_into == CS_SLOT_NONE && dx * dx + dy * dy < r2 && same_colour(a, b)) {
+            if (b->merged_into == CS_SLOT_NONE && dx * dx + dy * dy < r2 && cs_tag_compatible(cs_be_lm_tag(a), cs_be_lm_tag(b))) {
                 /* The later cone joins the earlier (node order is record order). */
                 b->merged_into = be->node_lm[be->row_cursor];
                 for (uint32_t t = 0; t < 4; t++) {
