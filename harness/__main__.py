@@ -11,6 +11,8 @@
     python -m harness thesis-tracks   (harness.thesis_tracks: rewrite the thesis's five test tracks)
     python -m harness import-bag ...  (harness.bags: a rosbag2, MCAP or sqlite3, to a run directory)
     python -m harness export-bag ...  (harness.bags: a run and the node's outputs to a rosbag2)
+    python -m harness studio [--port N] [--no-browser]   (harness.studio: draw, drive, replay, view; docs/studio.md)
+    python -m harness export-mcap RUN [OUT]  (harness.mcap_export: a run and the node's outputs for Foxglove)
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ def demo(argv: list[str]) -> int:
     ap.add_argument("--algorithms", default=",".join(ALGORITHMS))
     args = ap.parse_args(argv)
 
-    from harness import evaluate, record, sim  # heavy imports after argument parsing
+    from harness import evaluate, plots, record, sim  # heavy imports after argument parsing
     import numpy as np
 
     run_dir = args.out / "run"
@@ -49,7 +51,7 @@ def demo(argv: list[str]) -> int:
         out_dir = args.out / algo
         node = run_replay(run_dir, out_dir, algorithm=algo, seed=args.seed)
         print(node.log.strip())
-        rm = evaluate.evaluate_run(run_dir, out_dir, algorithm=algo)
+        rm = plots.evaluate_run(run_dir, out_dir, algorithm=algo)
         print(f"\n===== {algo} =====")
         print(evaluate.report_text(rm))
         summaries.append((algo, rm))
@@ -73,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         from harness import record
         return record.main(rest)
     if cmd == "evaluate":
-        from harness import evaluate
-        return evaluate.main(rest)
+        from harness import plots
+        return plots.evaluate_main(rest)
     if cmd == "suite":
         from harness import suite
         return suite.main(rest)
@@ -90,6 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     if cmd in ("import-bag", "export-bag"):
         from harness import bags
         return bags.import_main(rest) if cmd == "import-bag" else bags.export_main(rest)
+    if cmd == "studio":
+        from harness.studio import server
+        return server.main(rest)
+    if cmd == "export-mcap":
+        from harness import mcap_export
+        return mcap_export.main(rest)
     if cmd == "thesis-tracks":
         from harness import thesis_tracks
         return int(thesis_tracks.main() or 0)

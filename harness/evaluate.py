@@ -75,7 +75,7 @@ import math
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -1189,10 +1189,18 @@ def _load_oracle_inputs(run_dir: Path, track: Track, own_track: bool) -> tuple[O
     return inputs, reason
 
 
+PlotWriter = Callable[["RunMetrics", Track, ConeMap, "PoseSeries | None", "PoseSeries | None", Path], list[str]]
+"""Draws a run's pictures into a directory and returns their paths: harness.plots.plot_run. The metrics do
+not import the pictures; harness.plots.evaluate_run passes its plot_run here."""
+
+
 def evaluate_run(run_dir: str | Path, out_dir: str | Path, track_path: str | Path | None = None,
                  params: EvalParams | None = None, algorithm: str | None = None,
-                 write_plots: bool = True) -> RunMetrics:
-    """Evaluate OUT_DIR's node outputs against RUN_DIR's truth; write metrics.json, metrics.md and plots."""
+                 write_plots: bool = False, plot_writer: PlotWriter | None = None) -> RunMetrics:
+    """Evaluate OUT_DIR's node outputs against RUN_DIR's truth; write metrics.json and metrics.md, and the
+    pictures `plot_writer` draws when write_plots (harness.plots.evaluate_run: the same with its plots)."""
+    if write_plots and plot_writer is None:
+        raise ValueError("write_plots needs a plot_writer: call harness.plots.evaluate_run for the pictures")
     run_dir, out_dir = Path(run_dir), Path(out_dir)
     track_file = Path(track_path) if track_path is not None else run_dir / "track.csv"
     if not track_file.exists():
@@ -1212,16 +1220,17 @@ def evaluate_run(run_dir: str | Path, out_dir: str | Path, track_path: str | Pat
     rm = evaluate(track, est, poses, truth, stats, timeline, params, algorithm, track_name=name,
                   oracle_inputs=oracle_inputs, oracle_reason=oracle_reason)
     plot_files: list[str] = []
-    if write_plots:
-        from harness import plots  # matplotlib only when plotting
-
-        plot_files = plots.plot_run(rm, track, est, truth, poses, out_dir)
+    if write_plots and plot_writer is not None:
+        plot_files = plot_writer(rm, track, est, truth, poses, out_dir)
     (out_dir / "metrics.json").write_text(json.dumps(rm.to_dict(), indent=2) + "\n")
     (out_dir / "metrics.md").write_text(report_markdown(rm, plot_files))
     return rm
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, plot_writer: PlotWriter | None = None) -> int:
+    """The CLI: metrics and, unless --no-plots, the pictures from `plot_writer` (default harness.plots.plot_run).
+    The CLI is the one place where the two meet, so it alone reaches for harness.plots, at run time; the
+    rest of this module (what the studio and the suites use) never imports it."""
     ap = argparse.ArgumentParser(prog="python -m harness.evaluate", description=__doc__.split("\n")[0])
     ap.add_argument("run_dir", type=Path, help="recorded run: truth.csv, track.csv, meta.json")
     ap.add_argument("out_dir", type=Path, help="node outputs: map.csv, poses.csv, stats.json; results go here")
@@ -1238,8 +1247,11 @@ def main(argv: list[str] | None = None) -> int:
     params = EvalParams(radius_m=args.radius, corridor_weight=args.corridor_weight,
                         live_range_m=args.live_range, live_fov_deg=args.live_fov,
                         oracle_min_obs=args.oracle_min_obs)
+    plots_on = not args.no_plots
+    if plots_on and plot_writer is None:
+        from harness.plots import plot_run as plot_writer  # matplotlib only when plotting
     try:
-        rm = evaluate_run(args.run_dir, args.out_dir, args.track, params, args.algorithm, not args.no_plots)
+        rm = evaluate_run(args.run_dir, args.out_dir, args.track, params, args.algorithm, plots_on, plot_writer)
     except (EvaluationError, OSError) as e:
         print(f"evaluate: {e}", file=sys.stderr)
         return 2

@@ -21,6 +21,8 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
+from harness import evaluate  # noqa: E402 - the pictures depend on the metrics, never the other way
+
 if TYPE_CHECKING:
     from harness.evaluate import ConeMap, LatencyMetrics, LiveMapSeries, PoseErrorSeries, PoseSeries, RunMetrics
     from harness.track import Track
@@ -211,6 +213,20 @@ def plot_run(rm: RunMetrics, track: Track, est: ConeMap, truth: PoseSeries | Non
     if p is not None:
         files.append(str(p))
     return files
+
+
+def evaluate_run(run_dir: str | Path, out_dir: str | Path, track_path: str | Path | None = None,
+                 params: evaluate.EvalParams | None = None, algorithm: str | None = None,
+                 write_plots: bool = True) -> RunMetrics:
+    """harness.evaluate.evaluate_run with this module's pictures (map.png, errors.png, latency.png) when
+    write_plots: metrics.json, metrics.md and the PNGs into OUT_DIR."""
+    return evaluate.evaluate_run(run_dir, out_dir, track_path, params, algorithm, write_plots=write_plots,
+                                 plot_writer=plot_run)
+
+
+def evaluate_main(argv: list[str] | None = None) -> int:
+    """`python -m harness evaluate`: the evaluator's CLI with the pictures."""
+    return evaluate.main(argv, plot_writer=plot_run)
 
 
 # ---------------------------------------------------------------------------------------------- suite

@@ -375,7 +375,9 @@ def run_case(job: RunJob) -> RunResult:
     try:
         stats = _replay(job, c.run_dir, out / "slam")
         _replay(job, c.dr_dir, out / "dr")
-        rm = evaluate.evaluate_run(c.run_dir, out / "slam", params=evaluate.EvalParams(radius_m=job.setup.radius_m),
+        from harness import plots  # the evaluation with its pictures
+
+        rm = plots.evaluate_run(c.run_dir, out / "slam", params=evaluate.EvalParams(radius_m=job.setup.radius_m),
                                    algorithm=job.algorithm, write_plots=job.write_plots)
         meta = json.loads((Path(c.run_dir) / "meta.json").read_text())
         truth = evaluate.load_truth_csv(Path(c.run_dir) / "truth.csv")

@@ -177,7 +177,9 @@ def run_node_and_evaluate(job: NodeJob) -> JobResult:
     if proc.returncode != 0:
         return failed(f"node exited with {proc.returncode} (log: {log_path})")
     try:
-        rm = evaluate.evaluate_run(job.run_dir, job.out_dir, params=evaluate.EvalParams(radius_m=job.radius_m),
+        from harness import plots  # the evaluation with its pictures (matplotlib only in the workers)
+
+        rm = plots.evaluate_run(job.run_dir, job.out_dir, params=evaluate.EvalParams(radius_m=job.radius_m),
                                    algorithm=job.algorithm, write_plots=job.write_plots)
     except Exception as e:  # noqa: BLE001 - a bad output is this job's failure, not the suite's
         return failed(f"evaluation failed: {type(e).__name__}: {e}")

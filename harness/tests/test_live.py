@@ -212,7 +212,9 @@ def test_live_meets_the_accuracy_bar(live_session: LiveSession) -> None:
     _to_track_frame(s.out / "map.csv", start, judged / "map.csv")
     _poses_to_track_frame(s.out / "poses.csv", start, s.offset_s, judged / "poses.csv")
     (judged / "stats.json").write_text((s.out / "stats.json").read_text())
-    rm = evaluate.evaluate_run(s.run_dir, judged, algorithm="fastslam2", write_plots=True)
+    from harness import plots
+
+    rm = plots.evaluate_run(s.run_dir, judged, algorithm="fastslam2", write_plots=True)
     check = bars.check(s.track, "fastslam2", [rm.summary()])
     print(bars.table([check]), f"\nfeeder was at most {s.late_s * 1e3:.1f} ms late; outputs in {judged}")
     assert check.met, f"{s.track} live: " + "; ".join(check.failures) + f" (outputs in {judged})"
