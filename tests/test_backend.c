@@ -150,6 +150,10 @@ static void build_lap(cs_slam_t *slam, double gyro_bias_radps) {
     cs_params_t p;
     cs_params_default(&p);
     p.be_enabled = 0; /* the test drives the back-end itself */
+    /* The lap carries a gyro bias the online calibration never saw: free the heading-rate residuals
+     * (the defaults hold them at the online values, see docs/backend.md). */
+    p.be_gyro_bias_sigma_radps = 0.005;
+    p.be_curvature_sigma_radpm = 0.002;
     CS_CHECK_EQ_INT(cs_slam_init(slam, CS_ALGO_EKF, &p, lap_truth(0), 1), CS_OK);
     slam->params.be_enabled = 1;
     cs_be_t *be = &slam->be;

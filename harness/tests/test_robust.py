@@ -181,15 +181,15 @@ def test_bar_c_latency_worst_case_reported(ci_suite: robust.RobustResult, algori
 # no off-side cone apart from the 1 m-spaced small orange ones) and the pose (RMSE <= 0.2 m over the run).
 # Figures measured on this subset are in MEASURED_MAP; a bar not met is a strict xfail carrying them.
 MEASURED_MAP: dict[tuple[str, str], dict[str, object]] = {
-    ("closure", "fastslam2"): {"met": False, "figures": "no closure in 3 of 7 runs (gen1000, gen1002, gen1003: the "
-                                                        "front end's map of the start too far off to match)"},
+    ("closure", "fastslam2"): {"met": True, "figures": "7 of 7 runs closed and adopted"},
     ("closure", "ekf"): {"met": True, "figures": "7 of 7 runs closed and adopted"},
-    ("map", "fastslam2"): {"met": False, "figures": "in radius per run 0.165-1.000 (median 0.774), off side 2-235; "
-                                                    "0 of 7 runs >= 0.98 with 0 off side"},
-    ("map", "ekf"): {"met": False, "figures": "in radius per run 0.606-1.000 (median 0.993), off side 0-67; 2 of 7 runs "
-                                              ">= 0.98 with 0 off side"},
-    ("pose", "fastslam2"): {"met": False, "figures": "pose RMSE per run 0.38-2.50 m (median 0.73 m)"},
-    ("pose", "ekf"): {"met": False, "figures": "pose RMSE per run 0.38-1.11 m (median 0.49 m)"},
+    ("map", "fastslam2"): {"met": False, "figures": "in radius per run 0.429-0.993 (median 0.774), off side 2-131; "
+                                                    "0 of 7 runs >= 0.98 with 0 off side (after a rigid fit median "
+                                                    "0.993: the maps are turned about the start by 0.1-0.5 deg)"},
+    ("map", "ekf"): {"met": False, "figures": "in radius per run 0.474-0.994 (median 0.942), off side 1-80; 0 of 7 runs "
+                                              ">= 0.98 with 0 off side (after a rigid fit median 1.000, worst 0.985)"},
+    ("pose", "fastslam2"): {"met": False, "figures": "pose RMSE per run 0.41-1.70 m (median 0.59 m)"},
+    ("pose", "ekf"): {"met": False, "figures": "pose RMSE per run 0.42-1.20 m (median 0.51 m)"},
 }
 
 
