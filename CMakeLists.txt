@@ -48,7 +48,8 @@ set(CS_CORE_SOURCES
   ${PROJECT_SOURCE_DIR}/src/backend/cs_be_record.c
   ${PROJECT_SOURCE_DIR}/src/backend/cs_be_closure.c
   ${PROJECT_SOURCE_DIR}/src/backend/cs_be_factors.c
-  ${PROJECT_SOURCE_DIR}/src/backend/cs_be_solve.c)
+  ${PROJECT_SOURCE_DIR}/src/backend/cs_be_solve.c
+  ${PROJECT_SOURCE_DIR}/src/backend/cs_reloc.c)
 
 # cs_core_library(NAME [DEFINE ...]): the core, optionally with capacities overridden (tests build a
 # small-capacity variant to drive every overflow path).

@@ -16,10 +16,13 @@ target_include_directories(coneslam_cancodec PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_options(coneslam_cancodec PRIVATE -Wall -Wextra -Werror ${CS_FP_FLAGS})
 target_link_libraries(coneslam_cancodec PUBLIC m)
 
-add_library(coneslam_fw STATIC cs_json.c cs_can_odom.c cs_latency.c cs_health.c cs_node_loop.c cs_replay.c cs_outputs.c)
+# cs_mapfile: the map file / checkpoint format (docs/persistence.md); cs_checkpoint: its writer thread.
+find_package(Threads REQUIRED)
+add_library(coneslam_fw STATIC cs_json.c cs_can_odom.c cs_latency.c cs_health.c cs_node_loop.c cs_replay.c cs_outputs.c
+  cs_mapfile.c cs_checkpoint.c)
 target_include_directories(coneslam_fw PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_options(coneslam_fw PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
-target_link_libraries(coneslam_fw PUBLIC coneslam_core coneslam_cancodec m)
+target_link_libraries(coneslam_fw PUBLIC coneslam_core coneslam_cancodec m Threads::Threads)
 
 
 # ---- socketcan: the live CAN adapter (raw socket, kernel filters, stamps, drop counter, health) ------

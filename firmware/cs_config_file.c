@@ -100,6 +100,33 @@ static const cs_node_key_info_t k_node_keys[] = {
     N_UINT("loop", rt_priority, "1", "50", "0", "99", "SCHED_FIFO priority of the loop (0: stay SCHED_OTHER)"),
     N_INT("loop", cpu, "1", "-1", "-1", "1023", "CPU the loop is pinned to (-1: no pinning)"),
     N_BOOL("loop", mlock, "true", "lock all memory at start (mlockall) so the loop never page-faults"),
+
+    N_STRING("persist", save_map, "",
+             "write the map file (docs/persistence.md) here at the end of a run (empty: off; --save-map)"),
+    N_STRING("persist", start_map, "",
+             "start on this known map: a map file or a track CSV such as tracks/skidpad.csv (empty: off; --map)"),
+    N_BOOL("persist", start_map_keep_mapping, "false",
+           "on a known map, map new cones beyond the known ones (false: localise only)"),
+    N_DOUBLE("persist", start_map_cone_var_m2, "m^2", "0.0025", "1e-06", "100",
+             "variance of each cone of a track CSV start map (0.0025: sigma 5 cm)"),
+    N_DOUBLE("persist", start_map_hint_radius_m, "m", "0", "-1", "10000",
+             "the car starts within this of the map's start pose (track car_start, map file pose; 0 with a heading "
+             "window of 0: exactly there, localising from the first frame; -1: anywhere on the map)"),
+    N_DOUBLE("persist", start_map_hint_yaw_rad, "rad", "0", "0", "4",
+             "... and its heading within this of the start heading (3.1416 or more: any heading)"),
+    N_BOOL("persist", checkpoint, "false",
+           "live: write checkpoints into checkpoint_dir and resume from a young one at start (--checkpoint; the "
+           "systemd unit turns it on)"),
+    N_STRING("persist", checkpoint_dir, "/var/lib/coneslam",
+             "directory of checkpoint.map (the systemd unit's StateDirectory)"),
+    N_DOUBLE("persist", checkpoint_period_s, "s", "2", "0.1", "3600",
+             "a checkpoint this often (by frame stamp), and at every accepted closure and adopted map"),
+    N_DOUBLE("persist", resume_max_age_s, "s", "60", "0", "86400",
+             "a checkpoint older than this at start is not resumed (live; 0: never resume)"),
+    N_DOUBLE("persist", resume_max_speed_mps, "m/s", "30", "0", "100",
+             "resuming, the car is searched for within start_map_hint_radius_m + age x this of the checkpoint's pose"),
+    N_DOUBLE("persist", resume_max_yaw_rate_radps, "rad/s", "2", "0", "20",
+             "... and its heading within start_map_hint_yaw_rad + age x this"),
 };
 
 #define N_NODE_KEYS (sizeof k_node_keys / sizeof k_node_keys[0])

@@ -33,6 +33,9 @@ uint32_t cs_health_update(cs_health_t *h, const cs_health_input_t *in) {
     if (silent(in->have_frame, in->frame_us, in->now_us, h->cfg.perception_silence_us)) {
         w |= CS_FAULT_PERCEPTION_SILENT;
     }
+    if (in->persist_fault) {
+        w |= CS_FAULT_PERSIST;
+    }
     if (in->n_particles > 0 && h->cfg.low_neff_ratio > 0.0 &&
         in->neff < h->cfg.low_neff_ratio * (double)in->n_particles) {
         w |= CS_FAULT_LOW_NEFF;
@@ -69,7 +72,7 @@ uint32_t cs_health_update(cs_health_t *h, const cs_health_input_t *in) {
 const char *cs_health_bit_name(uint32_t bit) {
     static const char *const names[CS_FAULT_BITS] = {
         "CAN_SILENT", "PERCEPTION_SILENT", "CAN_REJECTS", "PERCEPTION_REJECTS", "LOOP_SLIP", "NUMERIC",
-        "MAP_FULL",   "LOW_NEFF",          "DDS_WRITE",   "CLOCK",              NULL,        NULL,
+        "MAP_FULL",   "LOW_NEFF",          "DDS_WRITE",   "CLOCK",              "PERSIST",   NULL,
         NULL,         NULL,                NULL,          NULL,                 "CAN_DOWN",  "WHEEL_SILENT",
         "STEER_SILENT",
     };

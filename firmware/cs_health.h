@@ -10,6 +10,9 @@
  *   every /slam/status published in that time shows it, whatever the phase of the status timer), and
  *   cleared once it has been quiet for that long: rejected input, loop slips, numeric skips, a full
  *   map, failed DDS writes, stamps that disagree with the node clock.
+ * PERSIST is a condition the caller states (persist_fault): a checkpoint or resume file refused at start
+ * holds it until the first checkpoint is written; a failed checkpoint write holds it until one succeeds;
+ * the core's reloc_failed (the pose not found on a known map) holds it while it holds.
  * No heap, no I/O, no clock of its own: the caller passes the time. One thread.
  */
 #ifndef CONESLAM_FW_CS_HEALTH_H
@@ -28,11 +31,12 @@
 #define CS_FAULT_LOW_NEFF (1u << 7)            /* FastSLAM N_eff below low_neff_ratio x particles */
 #define CS_FAULT_DDS_WRITE (1u << 8)           /* a DDS write failed */
 #define CS_FAULT_CLOCK (1u << 9)               /* a cone stamp disagreed with the node clock or odometry */
+#define CS_FAULT_PERSIST (1u << 10)            /* a checkpoint refused at start, a known map the pose was not found on, a failed write */
 #define CS_FAULT_CAN_DOWN (1u << 16)           /* the CAN interface is down, gone or its socket failed */
 #define CS_FAULT_WHEEL_SILENT (1u << 17)       /* detail of CAN_SILENT: the wheel speeds */
 #define CS_FAULT_STEER_SILENT (1u << 18)       /* detail of CAN_SILENT: the steering angle */
-#define CS_FAULT_BITS 19u                      /* bit positions 0..18 (10..15 unused) */
-#define CS_FAULT_ALL 0x703FFu
+#define CS_FAULT_BITS 19u                      /* bit positions 0..18 (11..15 unused) */
+#define CS_FAULT_ALL 0x707FFu
 
 /* The event counters, in the order of cs_health_input_t.events. */
 typedef enum {
@@ -63,6 +67,7 @@ typedef struct {
     int64_t speed_us, steer_us;    /* newest wheel-speed and steering stamps */
     int64_t frame_us;              /* arrival of the newest frame the core accepted */
     uint64_t events[CS_HEALTH_EV_COUNT]; /* monotonic counters (totals since start) */
+    bool persist_fault;            /* PERSIST: see CS_FAULT_PERSIST (the caller's checkpoint state) */
     double neff;                   /* FastSLAM N_eff after the newest frame */
     uint32_t n_particles;          /* 0 (EKF, or no frame yet): LOW_NEFF never set */
 } cs_health_input_t;

@@ -11,6 +11,7 @@
 #include <time.h>
 
 #include "coneslam/cs_slam.h"
+#include "cs_checkpoint.h"
 #include "cs_dds.h"
 #include "cs_health.h"
 #include "cs_latency.h"
@@ -34,6 +35,7 @@ _Static_assert(CS_FAULT_MAP_FULL == CS_DDS_FAULT_MAP_FULL, "fault bit differs fr
 _Static_assert(CS_FAULT_LOW_NEFF == CS_DDS_FAULT_LOW_NEFF, "fault bit differs from the IDL");
 _Static_assert(CS_FAULT_DDS_WRITE == CS_DDS_FAULT_DDS_WRITE, "fault bit differs from the IDL");
 _Static_assert(CS_FAULT_CLOCK == CS_DDS_FAULT_CLOCK, "fault bit differs from the IDL");
+_Static_assert(CS_FAULT_PERSIST == CS_DDS_FAULT_PERSIST, "fault bit differs from the IDL");
 _Static_assert(CS_FAULT_CAN_DOWN == CS_DDS_FAULT_CAN_DOWN, "fault bit differs from the IDL");
 _Static_assert(CS_FAULT_WHEEL_SILENT == CS_DDS_FAULT_WHEEL_SILENT, "fault bit differs from the IDL");
 _Static_assert(CS_FAULT_STEER_SILENT == CS_DDS_FAULT_STEER_SILENT, "fault bit differs from the IDL");
@@ -162,6 +164,9 @@ static cs_dds_t g_dds;
 static cs_socketcan_t g_can;
 static cs_cone_obs_t g_cones[CS_DDS_MAX_CONES_IN];
 static cs_map_change_t g_changes[MAX_CHANGES];
+static cs_checkpoint_t g_ckpt;
+static cs_mapfile_t g_known;            /* the map the node starts on (a checkpoint or start_map) */
+static char g_filebuf[CS_MAPFILE_MAX_BYTES];
 
 typedef struct {
     int64_t period_us;
@@ -207,6 +212,16 @@ typedef struct {
     uint32_t be_adoptions;
     uint64_t map_republished; /* maps published out of period for an adoption or mode change */
     int64_t updates_stamp_us; /* stamp of the map updates being published */
+    /* persistence (docs/persistence.md) */
+    bool have_ckpt;
+    bool persist_fault;       /* a checkpoint refused at start (until one is written), or no checkpoints */
+    bool have_last_frame;
+    int64_t last_frame_stamp_us;
+    const char *start;        /* "resume", "map", "none" */
+    int load_status;          /* cs_slam_load_map's (1: not tried) */
+    uint32_t start_cones;
+    double resume_age_s;
+    bool refused;
 } live_t;
 
 static live_t g_live;
@@ -215,6 +230,11 @@ static void frame_hook(void *ctx, const cs_node_loop_t *loop, cs_time_us_t stamp
     live_t *L = ctx;
     if (L->have_out) {
         cs_outputs_frame(&L->out, loop->slam, stamp_us);
+    }
+    L->have_last_frame = true;
+    L->last_frame_stamp_us = stamp_us;
+    if (L->have_ckpt) {
+        (void)cs_checkpoint_frame(&g_ckpt, loop->slam, stamp_us); /* a snapshot; the write is the writer's */
     }
 }
 
@@ -293,6 +313,15 @@ static uint32_t live_health(live_t *L) {
     in.events[CS_HEALTH_EV_CLOCK] += dc->rejected[CS_DDS_REJECT_TOO_OLD] + dc->rejected[CS_DDS_REJECT_FUTURE];
     in.events[CS_HEALTH_EV_DDS_WRITE] = L->publish_errors;
     in.events[CS_HEALTH_EV_LOOP_SLIPS] = L->slips;
+    in.persist_fault = in.persist_fault || L->persist_fault;
+    if (L->have_ckpt) {
+        cs_checkpoint_stats_t cs;
+        cs_checkpoint_stats(&g_ckpt, &cs);
+        if (cs.written > 0 && !cs.last_failed) {
+            L->persist_fault = false;
+        }
+        in.persist_fault = in.persist_fault || L->persist_fault || cs.last_failed;
+    }
     uint32_t before = L->health.faults;
     uint32_t w = cs_health_update(&L->health, &in);
     log_fault_changes(L, before, w, mono_us());
@@ -390,6 +419,19 @@ static void live_stats_json(FILE *f, const void *ctx) {
                "\"map_republished\": %llu},\n",
             (unsigned long long)L->slips, (long long)L->max_cycle_us, (unsigned long long)L->publish_errors,
             (unsigned long long)L->map_republished);
+    cs_checkpoint_stats_t c;
+    cs_checkpoint_stats(&g_ckpt, &c);
+    fprintf(f, "  \"persist\": {\"start\": \"%s\", \"load_status\": %d, \"start_cones\": %u, \"resume_age_s\": %.3f, "
+               "\"refused\": %s, \"checkpoints\": {\"enabled\": %s, \"snapshots\": %llu, \"superseded\": %llu, "
+               "\"written\": %llu, \"failed\": %llu, \"last_stamp_us\": %lld, \"last_bytes\": %llu, "
+               "\"max_snapshot_us\": %.1f, \"mean_snapshot_us\": %.1f, \"max_format_us\": %.1f, "
+               "\"max_write_us\": %.1f}},\n",
+            L->start, L->load_status, L->start_cones, L->resume_age_s, L->refused ? "true" : "false",
+            L->cfg->checkpoint ? "true" : "false", (unsigned long long)c.snapshots, (unsigned long long)c.superseded,
+            (unsigned long long)c.written, (unsigned long long)c.failed, (long long)c.last_stamp_us,
+            (unsigned long long)c.last_bytes, (double)c.max_snapshot_ns / 1e3,
+            c.snapshots ? (double)c.sum_snapshot_ns / 1e3 / (double)c.snapshots : 0.0, (double)c.max_format_ns / 1e3,
+            (double)c.max_write_ns / 1e3);
 }
 
 /* The Cyclone configuration that binds DDS to [dds] interfaces: "lo" alone is the loopback
@@ -481,6 +523,62 @@ static void live_cycle_timing(live_t *L, int64_t cycle_start, int64_t period_us)
     }
 }
 
+/* The start: a young checkpoint in [persist] checkpoint_dir (when checkpointing), else start_map, else
+ * an empty map. An unusable checkpoint is set aside and reported (PERSIST), and the node starts clean;
+ * an unusable start_map is an error (exit 2: the operator asked for it). Fills *km when there is a map. */
+static int live_start_map(live_t *L, const cs_node_config_t *cfg, cs_known_map_t *km, cs_pose_t *start) {
+    cs_resume_rules_t rules = {cfg->start_map_hint_radius_m, cfg->start_map_hint_yaw_rad, cfg->resume_max_speed_mps,
+                               cfg->resume_max_yaw_rate_radps};
+    L->start = "none";
+    L->load_status = 1;
+    if (cfg->checkpoint && cfg->resume_max_age_s > 0.0) {
+        static char path[4200], msg[9000];
+        snprintf(path, sizeof path, "%s/%s", cfg->checkpoint_dir, CS_CHECKPOINT_NAME);
+        cs_resume_t r = cs_checkpoint_read(path, true, g_filebuf, sizeof g_filebuf, &g_known, msg, sizeof msg);
+        if (r == CS_RESUME_BAD) {
+            fprintf(stderr, "coneslam-node: resume: %s; starting clean\n", msg);
+            L->persist_fault = true;
+            L->refused = true;
+        } else if (r == CS_RESUME_OK) {
+            double age_s = (double)(realtime_us() - g_known.stamp_us) * 1e-6;
+            L->resume_age_s = age_s;
+            if (age_s > cfg->resume_max_age_s || age_s < -1.0) {
+                fprintf(stderr, "coneslam-node: resume: %s is %.1f s old (limit [persist] resume_max_age_s = %g s): "
+                                "not resumed, starting clean\n", path, age_s, cfg->resume_max_age_s);
+            } else {
+                cs_pose_t hint = g_known.have_pose ? g_known.pose : *start;
+                if (!g_known.have_pose) rules.hint_radius_m = -1.0;
+                *km = cs_resume_known_map(&g_known, hint, age_s, &rules, g_known.mode != CS_MODE_LOCALISING);
+                *start = hint;
+                L->start = "resume";
+                fprintf(stderr, "coneslam-node: resuming from %s, %.1f s old (mode %s, %u closures)\n", msg, age_s,
+                        cs_mode_name(g_known.mode), g_known.closures);
+                return 0;
+            }
+        }
+    }
+    if (cfg->start_map[0] != '\0') {
+        cs_mapfile_error_t e;
+        if (cs_mapfile_read_file(cfg->start_map, g_filebuf, sizeof g_filebuf, true, cfg->start_map_cone_var_m2,
+                                 &g_known, &e) != CS_MAPFILE_OK) {
+            fprintf(stderr, "coneslam-node: start map %s: %s (%s)\n", cfg->start_map, e.msg,
+                    cs_mapfile_status_str(e.status));
+            return 2;
+        }
+        cs_pose_t hint = *start;
+        if (g_known.have_pose) {
+            hint = g_known.pose;
+        } else {
+            rules.hint_radius_m = -1.0;
+            rules.hint_yaw_rad = 4.0;
+        }
+        *km = cs_resume_known_map(&g_known, hint, 0.0, &rules, cfg->start_map_keep_mapping);
+        *start = hint;
+        L->start = "map";
+    }
+    return 0;
+}
+
 int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
     char err[512];
     realtime_setup(cfg);
@@ -497,11 +595,45 @@ int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
     g_loop.on_frame = frame_hook;
     g_loop.hook_ctx = L;
     cs_pose_t start = {0.0, 0.0, 0.0};
+    cs_known_map_t km;
+    memset(&km, 0, sizeof km);
+    int mrc = live_start_map(L, cfg, &km, &start);
+    if (mrc != 0) {
+        return mrc;
+    }
     cs_status_t st = cs_node_loop_init(&g_loop, &g_slam, cfg->algorithm, &cfg->slam, start, cfg->seed,
                                        cfg->use_yaw_rate);
     if (st != CS_OK) {
         fprintf(stderr, "coneslam-node: core init failed: %s\n", cs_status_str(st));
         return 2;
+    }
+    if (km.cones != NULL) {
+        st = cs_persist_load_map(&g_slam, &km);
+        L->load_status = (int)st;
+        L->start_cones = km.n_cones;
+        if (st == CS_OK) {
+            fprintf(stderr,
+                    "coneslam-node: known map: %u cones, pose hint (%.2f, %.2f, %.2f) within %.1f m, %.2f rad%s\n",
+                    km.n_cones, start.x_m, start.y_m, start.yaw_rad, km.hint_radius_m, km.hint_yaw_rad,
+                    km.keep_mapping ? ", mapping new cones" : "");
+        } else {
+            fprintf(stderr, "coneslam-node: the core refused the %s map (%s)%s; starting clean\n", L->start,
+                    cs_status_str(st), st == CS_E_STATE ? " [this build has no cs_slam_load_map]" : "");
+            L->persist_fault = true;
+            if (cs_node_loop_init(&g_loop, &g_slam, cfg->algorithm, &cfg->slam, start, cfg->seed, cfg->use_yaw_rate) !=
+                CS_OK) {
+                return 2;
+            }
+        }
+    }
+    if (cfg->checkpoint) {
+        /* The writer thread is made here, at init: SCHED_OTHER with a raised nice whatever the loop gets. */
+        if (cs_checkpoint_open(&g_ckpt, cfg->checkpoint_dir, cfg->checkpoint_period_s, err, sizeof err)) {
+            L->have_ckpt = true;
+        } else {
+            fprintf(stderr, "coneslam-node: warning: %s: running without checkpoints\n", err);
+            L->persist_fault = true;
+        }
     }
     struct sigaction sa;
     memset(&sa, 0, sizeof sa);
@@ -535,7 +667,21 @@ int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
             (unsigned long long)g_loop.frame_latency.count, cs_slam_map_count(&g_slam), (unsigned long long)L->slips,
             (long long)L->max_cycle_us, L->health.faults, L->health.seen);
     recorder_close(&L->rec);
+    if (L->have_ckpt) {
+        cs_checkpoint_close(&g_ckpt); /* the waiting snapshot is written first */
+    }
     int rc = 0;
+    if (cfg->save_map[0] != '\0') {
+        uint32_t nc = 0;
+        size_t nb = 0;
+        if (cs_persist_save_map(cfg->save_map, &g_slam, L->have_last_frame ? L->last_frame_stamp_us : 0, &nc, &nb, err,
+                                sizeof err)) {
+            fprintf(stderr, "coneslam-node: map file %s: %u cones, %zu bytes\n", cfg->save_map, nc, nb);
+        } else {
+            fprintf(stderr, "coneslam-node: --save-map: %s\n", err);
+            rc = 3;
+        }
+    }
     if (L->have_out) {
         cs_outputs_extra_t extra = {NULL, &L->health, live_stats_json, L};
         if (!cs_outputs_finish(&L->out, opts->out_dir, &g_loop, &extra, L->algo, cfg->seed, err, sizeof err)) {

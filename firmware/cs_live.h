@@ -8,6 +8,10 @@
  * at their configured rates. With record_dir set, everything consumed is written as a run directory, in
  * consumption order, so `coneslam-node --replay` of it feeds the core the same calls and reproduces the
  * final map bit for bit (each cone line's t_rx is the stamp of the last CAN frame consumed before it).
+ * With [persist] checkpoint (--checkpoint), one more thread, created at start and never on the loop's
+ * path: the checkpoint writer (cs_checkpoint.h); the loop only hands it a snapshot. At start a young
+ * checkpoint is resumed, else [persist] start_map is loaded (docs/persistence.md); a recording of such a
+ * run replays to the same map only with the same file given to --resume / --map.
  */
 #ifndef CONESLAM_FW_CS_LIVE_H
 #define CONESLAM_FW_CS_LIVE_H

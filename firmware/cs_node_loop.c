@@ -102,6 +102,12 @@ void cs_node_loop_health(const cs_node_loop_t *loop, int64_t now_us, cs_health_i
     /* A frame stamped ahead of the newest odometry by more than the sync allows: the perception clock and
      * the CAN stamps (the node's clock) disagree. */
     in->events[CS_HEALTH_EV_CLOCK] = c->frames_rejected_future;
+    /* A known map on which the pose could not be found (cs_reloc: reloc_failed) is the persistence
+     * fault's business: the map the node was asked to start on is not usable (docs/persistence.md). */
+#ifndef CS_NO_LOAD_MAP /* a core without known maps (cs_checkpoint.h) has no reloc_failed */
+    cs_backend_status_t b;
+    in->persist_fault = cs_slam_backend_status(loop->slam, &b) == CS_OK && b.reloc_failed;
+#endif
     if (loop->slam->algorithm == CS_ALGO_FASTSLAM2 && c->frames_accepted > 0) {
         in->neff = cs_slam_neff(loop->slam);
         in->n_particles = loop->slam->params.n_particles;

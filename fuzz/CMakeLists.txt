@@ -1,9 +1,9 @@
 # Fuzz targets for every decoder of outside data: CAN log lines, cones.jsonl lines, the config file and
-# raw CAN frames into the core. Each builds two ways:
+# raw CAN frames into the core, map files / checkpoints (and track CSVs as start maps). Each builds two ways:
 #  - always: with standalone_main.c, run by ctest over the seed corpus in fuzz/corpus/<name>/ (and so
 #    under ASan+UBSan in the sanitizer build);
 #  - with -DCS_FUZZ=ON and clang: as libFuzzer binaries (scripts/fuzz.sh runs them for a while).
-set(CS_FUZZ_TARGETS can_line cones_line config can_frame dds_cones)
+set(CS_FUZZ_TARGETS can_line cones_line config can_frame dds_cones mapfile)
 foreach(t ${CS_FUZZ_TARGETS})
   if(CS_FUZZ)
     add_executable(fuzz_${t} fuzz_${t}.c)

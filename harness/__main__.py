@@ -11,6 +11,7 @@
     python -m harness thesis-tracks   (harness.thesis_tracks: rewrite the thesis's five test tracks)
     python -m harness import-bag ...  (harness.bags: a rosbag2, MCAP or sqlite3, to a run directory)
     python -m harness export-bag ...  (harness.bags: a run and the node's outputs to a rosbag2)
+    python -m harness map-convert MAPFILE OUT.csv [--format eufs|track]  (harness.mapfile: a map file to a track CSV)
     python -m harness studio [--port N] [--no-browser]   (harness.studio: draw, drive, replay, view; docs/studio.md)
     python -m harness export-mcap RUN [OUT]  (harness.mcap_export: a run and the node's outputs for Foxglove)
 """
@@ -89,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     if cmd == "trackgen":
         from harness import trackgen
         return trackgen.main(rest)
+    if cmd == "map-convert":
+        from harness import mapfile
+        return mapfile.main(rest)
     if cmd in ("import-bag", "export-bag"):
         from harness import bags
         return bags.import_main(rest) if cmd == "import-bag" else bags.export_main(rest)

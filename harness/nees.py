@@ -45,7 +45,7 @@ DEFAULT_CONFIG = REPO_ROOT / "config" / "coneslam.ini"
 DEFAULT_OUT = REPO_ROOT / "out" / "nees"
 TUNING_SEEDS = range(100, 124)
 THESIS_SEEDS = range(1, 4)
-NODE_SECTIONS = ("node", "can", "dds", "loop")  # the node's own keys, not the core's parameters
+NODE_SECTIONS = ("node", "can", "dds", "loop", "persist")  # the node's own keys, not the core's parameters
 VEHICLE_KEYS = ("wheel_radius_m", "wheelbase_m", "track_width_m")  # meta.json overrides, as the replay does
 
 # firmware/can (ADS-DV DBC): ids, lengths, scales; the decoder's age limits (cs_can_odom.c).

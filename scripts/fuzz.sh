@@ -24,7 +24,7 @@ else
   secs=${1:-30}
 fi
 # shellcheck disable=SC2206 # a list of names
-targets=(${CS_FUZZ_TARGETS:-can_line cones_line config can_frame dds_cones})
+targets=(${CS_FUZZ_TARGETS:-can_line cones_line config can_frame dds_cones mapfile})
 CS_SKIP_BUILD=1 "$root/scripts/setup.sh"
 if ! command -v clang-14 >/dev/null; then
   sudo_cmd=""; [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
@@ -121,6 +121,7 @@ coverage_report() {
       can_frame) files="firmware/cs_can_odom.c firmware/can/gen/adsdv_2021_vcu_ai_interface_v2.c src/cs_slam.c"
                  funcs="cs_can_odom|_frame$|vcu2_ai_speeds_unpack|vcu2_ai_steer_unpack|ai2_log_dynamics2_unpack|cs_slam_add_odometry" ;;
       dds_cones) files="firmware/cs_dds.c"; funcs="cs_dds_decode_cones|rd_" ;;
+      mapfile) files="firmware/cs_mapfile.c"; funcs="." ;;
     esac
     rm -f "$cov/$t.profraw"
     LLVM_PROFILE_FILE="$cov/$t.profraw" "$cov/fuzz/fuzz_$t" "$build/corpus-min/$t" >/dev/null

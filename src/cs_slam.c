@@ -5,6 +5,7 @@
 #include <string.h>
 
 #include "backend/cs_be.h"
+#include "backend/cs_reloc.h"
 #include "cs_assoc.h"
 #include "cs_calib.h"
 #include "cs_filter.h"
@@ -34,6 +35,7 @@ const char *cs_mode_name(cs_mode_t mode) {
     case CS_MODE_MAPPING: return "MAPPING";
     case CS_MODE_CLOSING: return "CLOSING";
     case CS_MODE_LOCALISING: return "LOCALISING";
+    case CS_MODE_RELOCALISING: return "RELOCALISING";
     }
     return "invalid";
 }
@@ -112,6 +114,7 @@ cs_status_t cs_slam_init(cs_slam_t *slam, cs_algorithm_t algorithm, const cs_par
         cs_fs_init(slam, start);
     }
     cs_be_init(slam, start);
+    cs_reloc_init(slam);
     slam->magic = CS_MAGIC;
     return CS_OK;
 }
@@ -191,12 +194,17 @@ cs_status_t cs_slam_add_frame(cs_slam_t *slam, const cs_frame_t *frame) {
     if (extrapolated) {
         slam->counters.frames_extrapolated++;
     }
-    if (slam->algorithm == CS_ALGO_EKF) {
-        cs_ekf_update(slam, &motion, obs, n);
+    if (cs_reloc_holding(slam)) {
+        /* A known map, the pose on it not found yet: the frame is held for the search, not fused. */
+        cs_reloc_frame(slam, frame->stamp_us, &motion, obs, n);
     } else {
-        cs_fs_update(slam, &motion, obs, n);
+        if (slam->algorithm == CS_ALGO_EKF) {
+            cs_ekf_update(slam, &motion, obs, n);
+        } else {
+            cs_fs_update(slam, &motion, obs, n);
+        }
+        cs_be_frame(slam, frame->stamp_us, &motion, obs, n);
     }
-    cs_be_frame(slam, frame->stamp_us, &motion, obs, n);
     slam->estimate.stamp_us = frame->stamp_us;
     slam->counters.frames_accepted++;
     return CS_OK;
@@ -363,4 +371,14 @@ cs_status_t cs_slam_backend_status(const cs_slam_t *slam, cs_backend_status_t *o
     }
     *out = slam->be.status;
     return CS_OK;
+}
+
+cs_status_t cs_slam_load_map(cs_slam_t *slam, const cs_known_map_t *map) {
+    if (slam == NULL || map == NULL) {
+        return CS_E_ARG;
+    }
+    if (!ready(slam)) {
+        return CS_E_STATE;
+    }
+    return cs_reloc_load(slam, map);
 }

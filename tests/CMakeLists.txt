@@ -32,6 +32,13 @@ if(CS_SANITIZE)
   target_compile_definitions(test_ekf PRIVATE CS_TEST_SANITIZED)
 endif()
 
+# Known maps and re-localisation (cs_slam_load_map): the search, its verification, the known-map pose RMSE.
+cs_add_test(test_reloc)
+target_link_libraries(test_reloc PRIVATE cs_scene)
+if(CS_SANITIZE)
+  target_compile_definitions(test_reloc PRIVATE CS_TEST_SANITIZED)
+endif()
+
 # Zero heap calls from init to the end of a long run (the sanitizers own the allocator: skip there).
 if(NOT CS_SANITIZE)
   cs_add_test(test_noheap)
@@ -87,4 +94,12 @@ if(TARGET coneslam_dds)
     # The sanitizers own the allocator: no malloc interposition (the probe then reports no counts).
     target_compile_definitions(dds_probe PRIVATE CS_PROBE_NO_ALLOC_COUNT)
   endif()
+endif()
+
+# The map file and checkpoints (firmware/cs_mapfile.c, cs_checkpoint.c): round trips, truncations, bit
+# flips, versions, oversize, track CSVs, the atomic write, the writer thread; prints 1000-cone figures.
+if(TARGET coneslam_fw)
+  cs_add_test(test_mapfile)
+  target_link_libraries(test_mapfile PRIVATE coneslam_fw)
+  target_compile_definitions(test_mapfile PRIVATE CS_TRACKS_DIR="${PROJECT_SOURCE_DIR}/tracks")
 endif()

@@ -100,6 +100,16 @@
 #define CS_BE_CLOSE_STORED 256
 #endif
 
+/* Re-localisation on a known map (cs_slam_load_map, src/backend/cs_reloc.c): cones of the local map the
+ * car builds in its odometry frame while the pose is searched for, and the entries of the vote's
+ * translation hash (one rotation at a time; a power of two). */
+#ifndef CS_RELOC_LOCAL
+#define CS_RELOC_LOCAL 64
+#endif
+#ifndef CS_RELOC_HASH
+#define CS_RELOC_HASH 65536
+#endif
+
 _Static_assert(CS_MAX_PARTICLES >= 1 && CS_MAX_PARTICLES <= 8192, "CS_MAX_PARTICLES out of range 1..8192");
 _Static_assert(CS_MAX_LANDMARKS >= 16 && CS_MAX_LANDMARKS <= 65536, "CS_MAX_LANDMARKS out of range 16..65536");
 _Static_assert(CS_EKF_MAX_LANDMARKS >= 1 && CS_EKF_MAX_LANDMARKS <= 2048,
@@ -124,5 +134,9 @@ _Static_assert(CS_BE_MAX_OBS >= 16 && CS_BE_MAX_OBS <= (1 << 24), "CS_BE_MAX_OBS
 _Static_assert(CS_BE_PROFILE >= 1024 && CS_BE_PROFILE <= (1 << 28), "CS_BE_PROFILE out of range 1024..2^28");
 _Static_assert(CS_BE_CLOSE_LOCAL >= 4 && CS_BE_CLOSE_LOCAL <= 1024, "CS_BE_CLOSE_LOCAL out of range 4..1024");
 _Static_assert(CS_BE_CLOSE_STORED >= 4 && CS_BE_CLOSE_STORED <= 4096, "CS_BE_CLOSE_STORED out of range 4..4096");
+
+_Static_assert(CS_RELOC_LOCAL >= 4 && CS_RELOC_LOCAL <= 1024, "CS_RELOC_LOCAL out of range 4..1024");
+_Static_assert(CS_RELOC_HASH >= 1024 && CS_RELOC_HASH <= (1 << 22) && (CS_RELOC_HASH & (CS_RELOC_HASH - 1)) == 0,
+               "CS_RELOC_HASH must be a power of two in 1024..2^22");
 
 #endif

@@ -68,6 +68,40 @@ CS_NODISCARD cs_status_t cs_slam_calibration(const cs_slam_t *slam, cs_calibrati
 /* The lap-closure back-end's mode, closure and last solve (see docs/backend.md). */
 CS_NODISCARD cs_status_t cs_slam_backend_status(const cs_slam_t *slam, cs_backend_status_t *out);
 
+/* A known map to localise on: a saved map, a checkpoint, a known layout (skidpad, acceleration). */
+typedef struct {
+    const cs_landmark_t *cones;            /* world frame, with covariances; ids are kept */
+    uint32_t n_cones;
+    const cs_calibration_t *calibration;   /* NULL: learn the odometry calibration from scratch */
+    cs_pose_t pose_hint;                   /* where the car probably is ... */
+    double hint_radius_m;                  /* ... within this distance (< 0: anywhere on the map) */
+    double hint_yaw_rad;                   /* ... and this heading error (>= pi: any heading) */
+    bool keep_mapping;                     /* map cones beyond the known ones (else localise only) */
+} cs_known_map_t;
+
+/* After cs_slam_init and before the first frame: take map as the fixed map and localise on it. The
+ * pose is searched for over the first frames (within the hint) and tracked on the map once found; see
+ * cs_slam_backend_status for the mode. Returns CS_E_ARG (bad pointer, non-finite values, bad tag),
+ * CS_E_FULL (more cones than the map holds), CS_E_STATE (frames already processed).
+ *
+ * In detail (docs/backend.md, "Known maps and re-localisation"):
+ * - The map and calibration are copied; nothing is kept of the caller's buffers. Nothing changes unless
+ *   every check passes. CS_E_ARG also for n_cones == 0, a variance < 0 or |cov_xy| > sqrt(xx yy), a
+ *   heading window < 0, a calibration sigma < 0; CS_E_STATE also for a state not initialised or a map
+ *   already loaded. Odometry before the load is fine (a given calibration replaces what it taught).
+ * - Ids: a cone keeps its id when its slot (id % CS_MAX_LANDMARKS) is one of the filter's and no earlier
+ *   cone of the list has it; the others get new ids. Variances are floored at (2 cm)^2. n_obs and
+ *   confirmed are informational: every loaded cone is confirmed and fixed.
+ * - pose_hint is the car's pose at the first frame. hint_radius_m == 0 and hint_yaw_rad == 0: the pose is
+ *   given; the filter starts there, certain, localising from the first frame. Otherwise frames are held
+ *   (not fused, nothing mapped) until the search finds the pose; reloc_failed reports a search that has
+ *   not found it within params.reloc_max_travel_m / reloc_max_time_s.
+ * - keep_mapping false: localisation only, no cone is added. true: the known cones stay fixed, and cones
+ *   are added where nothing is mapped (FastSLAM: beyond localise_clearance_m of a fixed cone).
+ * - With a known map the back-end records nothing, searches no lap closure and re-solves nothing: the
+ *   loaded map is the reference for the whole run. */
+CS_NODISCARD cs_status_t cs_slam_load_map(cs_slam_t *slam, const cs_known_map_t *map);
+
 #ifdef __cplusplus
 }
 #endif

@@ -371,6 +371,79 @@ typedef struct {
     cs_backend_status_t status;
 } cs_be_t;
 
+/* ---- re-localisation on a known map (src/backend/cs_reloc.c) ------------------------------------ */
+
+/* A cone of the local map: detections gathered in the car's odometry frame (the frame in which the
+ * first frame after the load found the car at the origin, heading 0) while the pose is searched for. */
+typedef struct {
+    double x_m;
+    double y_m;
+    uint32_t n;            /* detections averaged into it */
+    uint8_t votes[4];      /* colour votes: blue, yellow, orange, big orange */
+    double last_travel_m;  /* driving at its last detection */
+} cs_reloc_cone_t;
+
+/* A pose hypothesis of the search: the local map rotated by rot_rad about its centroid, the centroid
+ * put at (cx_m, cy_m) of the world. */
+typedef struct {
+    double rot_rad;
+    double cx_m;
+    double cy_m;
+    uint32_t votes;
+    uint32_t n;            /* 1:1 matches after the fit */
+    uint32_t conflicts;    /* local cones next to known cones (or on one of another colour) without matching */
+    double rms_m;
+} cs_reloc_hyp_t;
+
+#define CS_RELOC_TOP 16    /* hypotheses the vote hands to the fit */
+
+typedef enum {
+    CS_RELOC_OFF = 0,      /* no known map (the default), or the pose was found: frames go to the filter */
+    CS_RELOC_GATHER,       /* gathering the local map until a search is due */
+    CS_RELOC_VOTE,         /* voting, a bounded slice per frame (rotation by rotation) */
+    CS_RELOC_FIT           /* fitting and verifying the best-voted hypotheses, a bounded slice per frame */
+} cs_reloc_phase_t;
+
+typedef struct {
+    cs_reloc_phase_t phase;
+    bool loaded;
+    cs_pose_t hint;
+    double hint_radius_m;                     /* < 0: anywhere */
+    double hint_yaw_rad;                      /* >= pi: any heading */
+    uint32_t n_known;
+    cs_map_lm_t known[CS_MAX_LANDMARKS];      /* the known map as the filter holds it (slot, generation) */
+    uint32_t known_of_slot[CS_MAX_LANDMARKS]; /* filter slot -> known cone (CS_SLOT_NONE) */
+    double ref_x_m, ref_y_m;                  /* origin of the vote's translation cells */
+    /* the car in its odometry frame */
+    cs_pose_t odo;
+    double travel_m;
+    cs_time_us_t first_us;
+    bool have_first;
+    double next_search_m;                     /* the next search once the car has driven this far */
+    uint32_t n_local;
+    cs_reloc_cone_t local[CS_RELOC_LOCAL];
+    /* the running search: a snapshot of the local map (odometry frame) and its centroid */
+    uint32_t s_n;
+    double s_x_m[CS_RELOC_LOCAL];
+    double s_y_m[CS_RELOC_LOCAL];
+    cs_tag_t s_tag[CS_RELOC_LOCAL];
+    double s_cx_m, s_cy_m;
+    double s_slack_m, s_yaw_slack_rad;        /* the hint's window widened for the odometry's drift */
+    uint32_t n_win;                           /* the known cones the hint's window can reach */
+    double win_x_m[CS_MAX_LANDMARKS];
+    double win_y_m[CS_MAX_LANDMARKS];
+    uint8_t win_tag[CS_MAX_LANDMARKS];
+    uint32_t n_rot, rot_cursor, loc_cursor;
+    double rot0_rad, rot_step_rad;
+    uint32_t hash_key[CS_RELOC_HASH];         /* one rotation's translation cells and their votes */
+    uint16_t hash_count[CS_RELOC_HASH];
+    uint32_t hash_used[CS_RELOC_HASH];
+    uint32_t n_used;
+    cs_reloc_hyp_t top[CS_RELOC_TOP];
+    uint32_t n_top;
+    uint32_t fit_cursor;
+} cs_reloc_t;
+
 /* What the map-update message last told the consumer about a slot. */
 typedef struct {
     uint32_t id;
@@ -392,6 +465,7 @@ typedef struct {
     uint32_t change_cursor;
     cs_reported_t reported[CS_MAX_LANDMARKS];
     cs_be_t be;
+    cs_reloc_t reloc;
     union {
         cs_fastslam_t fs;
         cs_ekf_t ekf;

@@ -157,7 +157,8 @@ typedef struct {
 typedef enum {
     CS_MODE_MAPPING = 0,    /* building the map; no lap closure accepted yet */
     CS_MODE_CLOSING = 1,    /* a closure was accepted; the back-end is smoothing the lap (a bounded slice per frame) */
-    CS_MODE_LOCALISING = 2  /* the corrected map was adopted: the pose is tracked against it */
+    CS_MODE_LOCALISING = 2, /* the corrected map was adopted: the pose is tracked against it */
+    CS_MODE_RELOCALISING = 3 /* a known map was loaded (cs_slam_load_map): the pose on it is being searched for */
 } cs_mode_t;
 
 const char *cs_mode_name(cs_mode_t mode);
@@ -192,6 +193,21 @@ typedef struct {
     double calib_curvature_radpm;
     double calib_speed_scale;
     double calib_slip_pmps2;         /* distance over-read per m/s^2 of acceleration (wheel slip) */
+    /* A known map (cs_slam_load_map) and the search for the pose on it (docs/backend.md). */
+    bool reloc_loaded;               /* a known map was loaded: no lap closure is searched, the map is not re-solved */
+    bool reloc_found;                /* the pose on the known map was found (or given: hint radius and heading 0) */
+    bool reloc_failed;               /* not found within reloc_max_travel_m / reloc_max_time_s: the node raises a fault */
+    uint32_t reloc_known_cones;      /* cones of the known map in the filter */
+    uint32_t reloc_frames;           /* frames held for the search (not fused) before the pose was found */
+    uint32_t reloc_searches;         /* searches run over the local map ... */
+    uint32_t reloc_rejected;         /* ... and those that found no pose that passed verification */
+    uint32_t reloc_local_cones;      /* cones of the local map (the car's odometry frame) at the last search */
+    uint32_t reloc_matches;          /* local cones matched 1:1 onto known cones by the accepted fit ... */
+    uint32_t reloc_rival_matches;    /* ... and by the best rival pose (1.5 m or 0.2 rad away) of the last search */
+    double reloc_rms_m;              /* residual of the matched cones after the accepted fit */
+    double reloc_travel_m;           /* driving from the first frame to the pose's discovery (or so far) */
+    cs_time_us_t reloc_stamp_us;     /* frame at which the pose was found (0: not yet) */
+    uint64_t reloc_work;             /* work units the searches spent (one a vote's pair test) */
 } cs_backend_status_t;
 
 #endif

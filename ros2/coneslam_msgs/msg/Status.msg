@@ -41,7 +41,12 @@ uint32 FAULT_DDS_WRITE=256
 #   too old / future) or led the newest odometry past [sync]
 #   sync_max_extrapolation_us
 uint32 FAULT_CLOCK=512
-# bits 10-15: unused. Bits 16-18 detail the CAN side:
+# bit 10: a checkpoint or resume file was refused at start (set
+#   aside) until the first checkpoint is written, the pose was
+#   not found on a known map (backend reloc_failed), or the
+#   newest checkpoint write failed (docs/persistence.md)
+uint32 FAULT_PERSIST=1024
+# bits 11-15: unused. Bits 16-18 detail the CAN side:
 # bit 16: the CAN interface is down, gone, or its socket failed
 uint32 FAULT_CAN_DOWN=65536
 # bit 17: the wheel speeds are what is silent (with CAN_SILENT)
