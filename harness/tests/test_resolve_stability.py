@@ -5,8 +5,8 @@ filter adopts each solution. With the gyro-bias and curvature residuals both fre
 0.005 rad/s and 0.002 rad/m), the two are one heading-rate direction at a near-constant speed, and each
 re-solve turned the whole lap about the start by a different ~0.15 deg: on this randomised run (a tuning
 seed, so a regression case and not a reported figure) the in-radius count went 180 -> 68 of 184 at the
-last re-solve. Held at the online calibration (the defaults now), the re-solves move the map by
-hundredths of a degree and it ends with every cone within 0.5 m. See docs/backend.md.
+last re-solve. Held at the online calibration (the defaults now), the re-solves move the map by at most
+0.075 deg and it ends with every cone within 0.5 m. See docs/backend.md.
 """
 
 from __future__ import annotations
