@@ -7,8 +7,8 @@
  *   replay: [--checkpoint-dir DIR] [--resume FILE [--resume-skip S]]   (docs/persistence.md)
  *
  * Live: SocketCAN odometry and Cyclone DDS cone frames in, map/pose/updates/status out (cs_live.h).
- * Replay: a recorded run directory (design.md §4) through the same loop body; writes map.csv, poses.csv,
- * map_timeline.csv and stats.json into OUT_DIR. Exit status: 0 on success, 2 for a bad command line or
+ * Replay: a recorded run directory (docs/formats.md) through the same loop body; writes map.csv, poses.csv,
+ * map_timeline.csv, faults.csv, events.csv and stats.json into OUT_DIR. Exit status: 0 on success, 2 for a bad command line or
  * config, 3 for an unusable run directory or a CAN interface / DDS domain that cannot be opened.
  */
 #define _POSIX_C_SOURCE 200809L

@@ -11,7 +11,7 @@
  * the cone count and the checksum as declared. Any problem is a status with the line and a message;
  * nothing asserts or crashes on file data, and *out is only valid when the status is CS_MAPFILE_OK.
  *
- * Also here: the harness's track CSV (EUFS layout, design.md §3) read as a known map, so a layout such
+ * Also here: the harness's track CSV (EUFS layout, docs/formats.md) read as a known map, so a layout such
  * as tracks/skidpad.csv is a start map (cones -> landmarks with a configured variance, car_start -> pose).
  *
  * No heap. No global state except the CRC table (constant). The writer and reader are reentrant; the

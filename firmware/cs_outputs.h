@@ -1,4 +1,4 @@
-/* The node's file outputs (design.md §4): map.csv, poses.csv, map_timeline.csv, faults.csv, events.csv
+/* The node's file outputs (docs/formats.md): map.csv, poses.csv, map_timeline.csv, faults.csv, events.csv
  * and stats.json. */
 #ifndef CONESLAM_FW_CS_OUTPUTS_H
 #define CONESLAM_FW_CS_OUTPUTS_H

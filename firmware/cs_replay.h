@@ -1,5 +1,5 @@
 /*
- * The replay adapter: reads a recorded run directory (design.md §4) into memory at start-up and
+ * The replay adapter: reads a recorded run directory (docs/formats.md) into memory at start-up and
  * yields its inputs in the order the node consumed them: by arrival time (CAN: the log stamp; cones:
  * "t_rx" when the line has it, else its capture stamp "t"), CAN first on equal times, file order
  * otherwise. A malformed line is reported with file and line number, counted, and skipped.

@@ -15,7 +15,7 @@
  *   the kernel and counted if one slips through. Error frames are filtered by the kernel unless
  *   cs_socketcan_opts_t.err_mask asks for them; then they are returned with is_error set.
  * - Stamps are the kernel's receive time (SO_TIMESTAMPNS, CLOCK_REALTIME) in microseconds, the clock
- *   design.md §2 uses for live CAN. A frame without a kernel stamp (should not happen) is stamped with
+ *   docs/formats.md ("Stamps and clocks") gives for live CAN. A frame without a kernel stamp (should not happen) is stamped with
  *   clock_gettime(CLOCK_REALTIME) and counted in no_kernel_stamp.
  * - The kernel's cumulative drop count (SO_RXQ_OVFL) arrives with each frame; the growth since the last
  *   frame is added to counters.dropped (frames lost because the socket's queue was full).

@@ -1,6 +1,6 @@
 """CAN codec: SI samples <-> python-can frames, through cantools and the DBCs in firmware/can/.
 
-The DBC is the single source of truth (design.md §5). Raw bus units (rpm, 0.1 deg, deg/s) never leave
+The DBC is the single source of truth (docs/topics.md, "CAN"). Raw bus units (rpm, 0.1 deg, deg/s) never leave
 this module: callers hand in and get back SI values (rad/s, rad, m/s²).
 
 A physical value outside the signal's DBC range [minimum, maximum] is clipped to the range and counted
@@ -118,7 +118,7 @@ class CanCodec:
         m = self.mapping
         self.speeds_msg = self._vcu_db.get_message_by_name(m.speeds_message)
         self.steer_msg = self._vcu_db.get_message_by_name(m.steer_message)
-        # 0x501 is defined in both DBCs with the same layout; design.md names the PCAN-GPS one.
+        # 0x501 is defined in both DBCs with the same layout; firmware/can/README.md lists both.
         dyn_db = self._imu_db if self._imu_db is not None else self._vcu_db
         try:
             self.dynamics_msg = dyn_db.get_message_by_name(m.dynamics_message)

@@ -1,12 +1,12 @@
 """DDS helpers for tests and live feeders: publish perception frames, subscribe to the node's outputs.
 
-Everything runs on a Cyclone domain created with the loopback-only configuration of platform-notes.md
+Everything runs on a Cyclone domain created with the loopback-only configuration of docs/platform.md
 (`loopback_config_xml()`), so nothing leaves the machine; pick a domain with `unique_domain_id()` so
 parallel test processes do not cross. Processes started by a test (the C node, the probe) get the same
 configuration through `loopback_env()` (CYCLONEDDS_URI accepts the XML itself).
 
 Waiting is for DDS matching, never fixed sleeps: `DdsPeer.wait_matched()` returns as soon as the node's
-endpoints are discovered (platform-notes: `import cyclonedds` and discovery can take seconds in a VM).
+endpoints are discovered (docs/platform.md: `import cyclonedds` and discovery can take seconds in a VM).
 
 QoS here mirrors what the node offers (firmware/cs_dds.h): map and status readers are reliable and
 transient-local (they get the last map/status even when they join late), updates reliable, pose reliable

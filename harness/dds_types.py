@@ -5,7 +5,7 @@ C node and these classes all match by name. Every struct is final (XCDR1), as RO
 
 `uint8` fields are declared `types.byte` here: idlc 0.10.2 describes IDL `uint8` as TK_BYTE in its
 type information while cyclonedds-python's `types.uint8` is TK_UINT8, and the C library 0.10.2 was
-seen to crash in type lookup on that mismatch (platform-notes.md). The C side is generated without
+seen to crash in type lookup on that mismatch (docs/platform.md). The C side is generated without
 type information (`idlc -t`, firmware/cs_dds.h explains), so matching is by name only either way; `byte`
 keeps a type-information-carrying C peer (e.g. a C tool built with plain idlc) safe too. On the wire
 `byte` and `uint8` are the same single octet.

@@ -1,4 +1,4 @@
-"""The evaluator: a node's outputs against the simulator's truth (design.md §7, thesis §3.5 and §5.2).
+"""The evaluator: a node's outputs against the simulator's truth (docs/evaluation.md: the thesis's metrics and ours).
 
 Inputs: the true track (cones and tags), the node's final map (``map.csv``), its poses (``poses.csv``),
 its ``stats.json``, the simulator's ``truth.csv``, and optionally ``map_timeline.csv`` (map snapshots

@@ -120,7 +120,7 @@ def _finite_float(path: Path, lineno: int, what: str, v: Any) -> float:
 
 
 def load_detections(path: str | Path) -> Detections:
-    """cones.jsonl (design.md §4): ``{"t": capture stamp s, "cones": [{"x", "y", "tag"}, ...]}`` a line."""
+    """cones.jsonl (docs/formats.md): ``{"t": capture stamp s, "cones": [{"x", "y", "tag"}, ...]}`` a line."""
     path = Path(path)
     frame_t, frame_line, frame_idx, xy, tags = [], [], [], [], []
     for lineno, obj in _jsonl_objects(path):

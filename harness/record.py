@@ -1,4 +1,4 @@
-"""Recorded runs (design.md §4): write a simulated run directory, and read one back on the harness side.
+"""Recorded runs (docs/formats.md, "Run directory"): write a simulated run directory, and read one back on the harness side.
 
     python -m harness.record --track tracks/X.csv --seed N --out runs/X_sN [--perception-hz 15 ...]
     python -m harness.record --track tracks/X.csv --seed N --out runs/X_sN --randomise
@@ -182,7 +182,7 @@ def write_run(result: SimResult, out_dir: str | Path, track_source: str | None =
               rx_stamps: bool = True) -> Path:
     """Write the run directory; returns its path. rx_stamps (the default) adds each frame's delivery time
     (`t_rx`) to cones.jsonl, so a replay consumes frames when the car would have received them (after
-    the odometry of their latency), as the live node does (design.md §4)."""
+    the odometry of their latency), as the live node does (docs/formats.md)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_can_log(result.can_frames, out / CAN_LOG, result.config.can_channel)

@@ -125,7 +125,7 @@ class JobResult:
 
 
 def make_run(track_path: str | Path, seed: int, run_dir: str | Path, randomise: bool = False, laps: int = 1) -> Path:
-    """Simulate ``track_path`` with ``seed`` and write the run directory (design.md §4) to ``run_dir``.
+    """Simulate ``track_path`` with ``seed`` and write the run directory (docs/formats.md) to ``run_dir``.
 
     The adapter onto the simulator: ``harness.record.load_track_file`` reads the track, ``harness.sim``
     drives it with ``SimConfig(seed=seed)`` and a ``numpy.random.default_rng(seed)``, and

@@ -1,6 +1,7 @@
 """The seed thesis's result figures as data, to print beside ours.
 
-Source: the bachelor thesis in ``shared/seed/000_cb1ac93a6d0210c4.txt``, §5.2 (Tables 5.1-5.10, one per
+Source: the bachelor thesis this project grew from (ZHAW, EKF SLAM vs FastSLAM; not in this repository;
+docs/evaluation.md says how its figures are used), section 5.2 (Tables 5.1-5.10, one per
 test case and algorithm) and §5.2.6 (Table 5.11, the summary), §5.3 (update durations). Its results
 use a match radius of 0.5 m (§5.2; §3.5 describes 1.5 m, the results do not use it) and perception
 noise of sigma 0.10 m in range and 0.1 rad in bearing.

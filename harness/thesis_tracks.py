@@ -4,7 +4,7 @@
 ``wide.csv``, ``simple0.csv``, ``skidpad.csv`` + ``skidpad.line.csv`` and ``autocross.csv``.
 Deterministic: no randomness at all, so the files only change when this code does.
 
-Conventions for all five: the world frame of design.md §2; the car drives +x from its start; blue cones
+Conventions for all five: the world frame of docs/formats.md; the car drives +x from its start; blue cones
 on the driver's left, yellow on the right; cone centres sit on the boundary lines (a "3 m wide" track has
 its cone centres 3 m apart; FSSIM and the rules put cones just outside the lines instead); ``car_start``
 is the rear axle, 3 m before the start line (skidpad: 15 m, at the start of the entry lane).

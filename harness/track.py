@@ -1,4 +1,4 @@
-"""Track files: the EUFS CSV layout (design.md §3), the AMZ FSSIM YAML layout, an optional driving line
+"""Track files: the EUFS CSV layout (docs/formats.md, "Track files"), the AMZ FSSIM YAML layout, an optional driving line
 beside a track, and the track's centre line (from the driving line, or inferred from the cones).
 
 Formats
@@ -8,7 +8,7 @@ Formats
   row repeating the header (files concatenated by hand, e.g. EUFS's track_created.csv) is skipped.
 - FSSIM YAML (AMZ-Racing/fssim ``tracks_yaml``): ``cones_left`` -> blue, ``cones_right`` -> yellow,
   ``cones_orange`` -> orange, ``cones_orange_big`` -> big_orange, ``starting_pose_front_wing`` [x, y, yaw].
-  FSSIM's start pose is the *front wing's* position; ours (design.md §2) is the centre of the rear axle,
+  FSSIM's start pose is the *front wing's* position; ours (docs/formats.md) is the centre of the rear axle,
   so the importer moves it back along the yaw by ``front_wing_to_rear_axle_m`` (default
   :data:`FSSIM_FRONT_WING_TO_REAR_AXLE_M`).
 - Driving line ``<name>.line.csv``: ``x,y`` per row in driving order, loaded with its track.

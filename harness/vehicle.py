@@ -1,7 +1,7 @@
 """The simulated car: parameters, a kinematic bicycle model about the rear axle, a pure-pursuit path
 follower and a speed profile limited by lateral and longitudinal acceleration.
 
-Frames and units as design.md §2: world frame from the track file, the car's reference point is the
+Frames and units as docs/formats.md ("Frames and units"): world frame from the track file, the car's reference point is the
 centre of the rear axle (base_footprint), yaw counter-clockwise from +x, SI units.
 
 Default parameters are ADS-DV-like (the FS-AI car, whose DBC the harness speaks):

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Runs one command inside a virtme-ng VM that boots this machine's filesystem with vcan0 up, for hosts
-# whose kernel has no CAN (platform-notes.md, CAN). The guest sees the host's root read-only; it writes
+# whose kernel has no CAN (docs/platform.md, "CAN"). The guest sees the host's root read-only; it writes
 # back only into out/ (and a private scratch folder, exported as CS_VM_SCRATCH). Exit status: the
 # command's, or 124 when it timed out, or 125 when the VM itself failed (no status came back).
 #

@@ -1,4 +1,4 @@
-/* Sensor sync (thesis §4.4.3): odometry in a fixed ring; the motion from the last processed frame to
+/* Sensor sync (docs/architecture.md, "A frame's path"): odometry in a fixed ring; the motion from the last processed frame to
  * a new frame's stamp is the integral of the odometry, each sample interpolated linearly with its
  * neighbour and the newest one held when the stamp lies beyond it (extrapolation). A full ring folds
  * its oldest sample into the pending motion, so no driven distance is ever lost. */

@@ -20,7 +20,7 @@ static void run(cs_algorithm_t algo, uint32_t map_cap) {
     cs_scene_build(&g_scene, &cfg); /* 63 cones: twice the map's slots, four times the EKF's joint state */
     cs_params_t p;
     cs_scene_params(&g_scene, &p);
-    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, algo, &p, g_scene.start, 4), CS_OK);
+    CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, algo, &p, g_scene.start, 4), CS_OK);
     uint32_t frames = cs_scene_run(&g_scene, &g_slam, NULL, NULL, NULL, NULL, 0);
     const cs_counters_t *c = cs_slam_counters(&g_slam);
     CS_CHECK(frames > 500);

@@ -41,6 +41,7 @@
 
 int cs_test_failures = 0;
 int cs_test_checks = 0;
+const char *cs_test_case_name = NULL;
 
 /* ---- rosbags' bytes ---------------------------------------------------------------------------- */
 
@@ -419,6 +420,7 @@ int main(int argc, char **argv) {
     int failed = 0;
     for (size_t i = 0; i < sizeof cases / sizeof cases[0]; i++) {
         int before = cs_test_failures;
+        cs_test_case_name = cases[i].name;
         cases[i].fn();
         failed += cs_test_failures != before;
         printf("%s %s\n", cs_test_failures != before ? "FAIL" : "ok  ", cases[i].name);

@@ -101,9 +101,9 @@ static void shipped_file_is_the_defaults(void) {
     memset(&loaded, 0x5a, sizeof loaded);
     cs_status_t st = cs_config_load_file(CS_CONFIG_INI_PATH, &loaded, g_err, sizeof g_err);
     if (st != CS_OK) {
-        fprintf(stderr, "  %s\n", g_err);
+        printf("  %s\n", g_err);
     }
-    CS_CHECK_EQ_INT(st, CS_OK);
+    CS_REQUIRE_EQ_INT(st, CS_OK); /* nothing below means anything for a file that did not load */
     CS_CHECK(g_err[0] == '\0');
     cs_node_config_t def;
     cs_node_config_default(&def);

@@ -41,7 +41,7 @@ static void closed_loop(cs_algorithm_t algo) {
     cs_scene_build(&g_scene, &cfg);
     cs_params_t p;
     cs_scene_params(&g_scene, &p);
-    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, algo, &p, g_scene.start, 11), CS_OK);
+    CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, algo, &p, g_scene.start, 11), CS_OK);
     pose_err_t pe = {0};
     uint32_t frames = cs_scene_run(&g_scene, &g_slam, track_pose, &pe, NULL, NULL, 0);
     cs_scene_map_check_t mc;
@@ -95,8 +95,8 @@ static void deterministic(cs_algorithm_t algo) {
     cs_scene_build(&g_scene, &cfg);
     cs_params_t p;
     cs_scene_params(&g_scene, &p);
-    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, algo, &p, g_scene.start, 5), CS_OK);
-    CS_CHECK_EQ_INT(cs_slam_init(&g_slam2, algo, &p, g_scene.start, 5), CS_OK);
+    CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, algo, &p, g_scene.start, 5), CS_OK);
+    CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam2, algo, &p, g_scene.start, 5), CS_OK);
     (void)cs_scene_run(&g_scene, &g_slam, NULL, NULL, NULL, NULL, 0);
     (void)cs_scene_run(&g_scene, &g_slam2, NULL, NULL, NULL, NULL, 0);
     uint64_t a = digest(&g_slam), b = digest(&g_slam2);
@@ -126,7 +126,7 @@ static void map_changes(void) {
     cs_scene_build(&g_scene, &cfg);
     cs_params_t p;
     cs_scene_params(&g_scene, &p);
-    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_FASTSLAM2, &p, g_scene.start, 2), CS_OK);
+    CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_FASTSLAM2, &p, g_scene.start, 2), CS_OK);
     (void)cs_scene_run(&g_scene, &g_slam, NULL, NULL, NULL, NULL, 0);
     static cs_map_change_t ch[CS_MAX_LANDMARKS];
     uint32_t n;
@@ -203,7 +203,7 @@ static void map_updates_while_driving(void) {
     cs_params_t p;
     cs_scene_params(&g_scene, &p);
     p.map_update_threshold_m = 0.01;
-    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, g_scene.start, 3), CS_OK);
+    CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, g_scene.start, 3), CS_OK);
     change_log_t fine = {&g_slam, {0, 0, 0}, 0};
     (void)cs_scene_run(&g_scene, &g_slam, read_changes, &fine, NULL, NULL, 0);
     CS_CHECK(fine.kinds[CS_CHANGE_NEW] >= g_scene.n_cones);
@@ -224,7 +224,7 @@ static void frame_over_capacity(void) {
     cs_params_t p;
     cs_params_default(&p);
     cs_pose_t start = {0, 0, 0};
-    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_FASTSLAM2, &p, start, 1), CS_OK);
+    CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_FASTSLAM2, &p, start, 1), CS_OK);
     cs_odom_sample_t o = {0};
     o.stamp_us = 100;
     CS_CHECK_EQ_INT(cs_slam_add_odometry(&g_slam, &o), CS_OK);
@@ -271,7 +271,7 @@ static void swapped_colour_makes_no_duplicate(cs_algorithm_t algo) {
     cs_params_t p;
     cs_params_default(&p);
     cs_pose_t start = {0, 0, 0};
-    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, algo, &p, start, 5), CS_OK);
+    CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, algo, &p, start, 5), CS_OK);
     for (int i = 0; i < 30; i++) {
         cs_odom_sample_t o = {0};
         o.stamp_us = (cs_time_us_t)i * 66000;
@@ -294,7 +294,7 @@ static void ekf_probation(void) {
     cs_params_t p;
     cs_params_default(&p);
     cs_pose_t start = {0, 0, 0};
-    CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, start, 5), CS_OK);
+    CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, start, 5), CS_OK);
     for (int i = 0; i < 12; i++) {
         cs_odom_sample_t o = {0};
         o.stamp_us = (cs_time_us_t)i * 66000;

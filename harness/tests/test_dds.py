@@ -37,7 +37,7 @@ OUT_DIR = REPO_ROOT / "out" / "dds"
 
 # Positions match to the bit: the decoder copies doubles, nothing is computed.
 # Map positions: the car stands still at the origin, so map = vehicle frame up to the filter's noise;
-# 0.3 m is well inside the 0.5 m evaluation radius (design.md §7) and far above the expected error.
+# 0.3 m is well inside the 0.5 m evaluation radius (docs/evaluation.md) and far above the expected error.
 MAP_TOL_M = 0.3
 
 SCENE = [(6.0, 2.0, "blue"), (10.0, 2.25, "blue"), (6.0, -2.0, "yellow"), (10.0, -2.25, "yellow"),

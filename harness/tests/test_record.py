@@ -1,4 +1,4 @@
-"""Recorded run directories (design.md §4) and the CAN codec: written, read back, decoded, reproducible."""
+"""Recorded run directories (docs/formats.md) and the CAN codec: written, read back, decoded, reproducible."""
 
 from __future__ import annotations
 

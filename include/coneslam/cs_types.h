@@ -111,7 +111,7 @@ typedef enum {
     CS_CHANGE_REMOVED = 2
 } cs_change_kind_t;
 
-/* One entry of the map-update message (thesis §4.4.9). For REMOVED, the landmark holds the last
+/* One entry of the map-update message (/slam/map_updates, docs/topics.md). For REMOVED, the landmark holds the last
  * reported position. */
 typedef struct {
     cs_change_kind_t kind;
