@@ -1,7 +1,7 @@
 """The studio's server: a Starlette app on 127.0.0.1 (uvicorn), the page in static/, a JSON API and
 one WebSocket for driving.
 
-    python -m harness studio [--port N] [--no-browser] [--workdir DIR]
+    python -m harness studio [--port N] [--no-browser] [--workdir DIR] [--domain N | --config FILE] [--dds-loopback]
 
 API (JSON in and out; a bad request gets 400 with {"error": "..."}, never a crash):
     GET  /api/info                      workdir, the node binary (or why not), the repository's tracks
@@ -15,6 +15,9 @@ API (JSON in and out; a bad request gets 400 with {"error": "..."}, never a cras
     WS   /ws/drive         {"type": "start", track, seed} / {"type": "controls", throttle, brake, steer} /
                            {"type": "stop", record: bool}; the server sends "state" (pose, detections) at
                            STATE_HZ, "recorded" {run_dir} and "error" {message}
+    WS   /ws/live          the node's /slam/map, /slam/pose, /slam/status over DDS (harness.studio.live): the
+                           server sends "live" messages at LIVE_HZ (pose, new path points, the map and status
+                           when they changed, counters); the DDS participant is made on the first connection
 A track is {"name": str, "cones": [[x_m, y_m, tag], ...], "car_start": [x_m, y_m, yaw_rad]}.
 """
 
@@ -22,6 +25,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import configparser
+import contextlib
 import json
 import math
 import socket
@@ -47,6 +52,7 @@ from harness import record
 from harness.evaluate import EvaluationError
 from harness.record import RunError
 from harness.studio.drive import Controls, DriveError, DriveSession
+from harness.studio.live import DEFAULT_DOMAIN_ID, MAX_DOMAIN_ID, LiveFeed, domain_from_config
 from harness.studio.validate import validate_track
 from harness.studio.view import list_runs, view_data
 from harness.track import CONE_TAGS, Track, TrackError, load_track, save_eufs_csv
@@ -55,6 +61,7 @@ STATIC_DIR = Path(__file__).resolve().parent / "static"
 HOST = "127.0.0.1"
 ALLOWED_HOSTS = ("127.0.0.1", "localhost")
 STATE_HZ = 30.0  # pose + detections to the page; the physics steps at the simulator's 1 kHz underneath
+LIVE_HZ = 15.0  # live map/pose/status to the page at most this often (the node's pose comes at 50 Hz)
 MAX_CONES = 20000
 MAX_BODY_BYTES = 8 * 1024 * 1024
 ALGORITHMS = ("fastslam2", "ekf")
@@ -144,10 +151,16 @@ def _str(body: dict[str, Any], key: str) -> str:
     return v.strip()
 
 
-def create_app(workdir: str | Path | None = None, build_dir: str | Path | None = None) -> Starlette:
-    """The studio app; runs, saved tracks and node outputs go under `workdir` (default out/studio)."""
+def create_app(workdir: str | Path | None = None, build_dir: str | Path | None = None,
+               live_domain: int = DEFAULT_DOMAIN_ID, live_config_xml: str | None = None) -> Starlette:
+    """The studio app; runs, saved tracks and node outputs go under `workdir` (default out/studio).
+
+    The Live tab reads DDS domain `live_domain` with `live_config_xml` (None: CYCLONEDDS_URI or Cyclone's
+    defaults; harness.dds_io.loopback_config_xml() for loopback only). app.state.live is the LiveFeed; it
+    opens DDS on the first /ws/live connection and closes it at the server's shutdown."""
     work = Path(workdir) if workdir is not None else node_module.REPO_ROOT / "out" / "studio"
     work.mkdir(parents=True, exist_ok=True)
+    live = LiveFeed(live_domain, live_config_xml)
 
     def resolve(p: str) -> Path:
         path = Path(p).expanduser()
@@ -181,7 +194,8 @@ def create_app(workdir: str | Path | None = None, build_dir: str | Path | None =
         except node_module.NodeError as e:
             node_path, node_error = None, str(e)
         return {"workdir": str(work), "node": node_path, "node_error": node_error, "tracks": tracks,
-                "repo": str(node_module.REPO_ROOT), "algorithms": list(ALGORITHMS)}
+                "repo": str(node_module.REPO_ROOT), "algorithms": list(ALGORITHMS),
+                "live": {"domain": live.domain_id, "loopback": live.config_xml is not None, "hz": LIVE_HZ}}
 
     async def track_load(request: Request) -> dict[str, Any]:
         body = await _body(request)
@@ -262,6 +276,39 @@ def create_app(workdir: str | Path | None = None, build_dir: str | Path | None =
         except WebSocketDisconnect:
             pass  # the page went away mid-drive: the drive ends unrecorded
 
+    async def live_ws(ws: WebSocket) -> None:
+        origin = ws.headers.get("origin")
+        if origin is not None and origin.split("://", 1)[-1] != ws.headers.get("host"):
+            await ws.close(code=1008)
+            return
+        await ws.accept()
+        await run_in_threadpool(live.start)  # the first time: import cyclonedds, make the participant
+        have: dict[str, int] = {}
+        gone = asyncio.Event()
+
+        async def reader() -> None:  # the page sends nothing we need; this notices it leaving
+            try:
+                while True:
+                    await ws.receive_text()
+            except (WebSocketDisconnect, RuntimeError):
+                gone.set()
+
+        task = asyncio.create_task(reader())
+        try:
+            while not gone.is_set():
+                await ws.send_text(json.dumps(live.snapshot(have), allow_nan=False))
+                with contextlib.suppress(asyncio.TimeoutError):
+                    await asyncio.wait_for(gone.wait(), timeout=1.0 / LIVE_HZ)
+        except (WebSocketDisconnect, RuntimeError):
+            pass  # the page went away between two messages
+        finally:
+            task.cancel()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: Starlette):  # noqa: ANN202 - Starlette's lifespan protocol
+        yield
+        await run_in_threadpool(live.close)
+
     routes = [
         Route("/", index),
         Route("/api/info", guarded(info)),
@@ -273,10 +320,14 @@ def create_app(workdir: str | Path | None = None, build_dir: str | Path | None =
         Route("/api/slam", guarded(slam), methods=["POST"]),
         Route("/api/view", guarded(view), methods=["POST"]),
         WebSocketRoute("/ws/drive", drive_ws),
+        WebSocketRoute("/ws/live", live_ws),
         Mount("/static", StaticFiles(directory=STATIC_DIR), name="static"),
     ]
     # DNS rebinding: a page of another site resolved to 127.0.0.1 still sends its own Host
-    return Starlette(routes=routes, middleware=[Middleware(TrustedHostMiddleware, allowed_hosts=list(ALLOWED_HOSTS))])
+    app = Starlette(routes=routes, lifespan=lifespan,
+                    middleware=[Middleware(TrustedHostMiddleware, allowed_hosts=list(ALLOWED_HOSTS))])
+    app.state.live = live
+    return app
 
 
 class DriveSocket:
@@ -416,17 +467,39 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: a free one)")
     ap.add_argument("--no-browser", action="store_true", help="do not open a browser")
     ap.add_argument("--workdir", type=Path, default=None, help="where runs and tracks go (default out/studio)")
+    dom = ap.add_mutually_exclusive_group()
+    dom.add_argument("--domain", type=int, default=None,
+                     help=f"DDS domain of the node for the Live tab (default {DEFAULT_DOMAIN_ID}, the node's default)")
+    dom.add_argument("--config", type=Path, default=None, help="take the domain from a node INI config ([dds] domain_id)")
+    ap.add_argument("--dds-loopback", action="store_true",
+                    help="keep DDS on the loopback interface (as coneslam-node --dds-loopback)")
     args = ap.parse_args(argv)
+    domain = DEFAULT_DOMAIN_ID
+    if args.domain is not None:
+        if not 0 <= args.domain <= MAX_DOMAIN_ID:
+            ap.error(f"--domain {args.domain}: expected an integer in [0, {MAX_DOMAIN_ID}]")
+        domain = args.domain
+    elif args.config is not None:
+        try:
+            domain = domain_from_config(args.config)
+        except (OSError, ValueError, configparser.Error) as e:
+            ap.error(f"--config: {e}")
     try:
         sock = free_socket(args.port)
     except OSError as e:
         print(f"studio: cannot listen on {HOST}:{args.port}: {e.strerror or e}")
         return 3
     url = f"http://{HOST}:{sock.getsockname()[1]}/"
-    app = create_app(args.workdir)
-    print(f"studio: serving {url}  (Ctrl-C to stop)", flush=True)
+    from harness.dds_io import loopback_config_xml
+
+    app = create_app(args.workdir, live_domain=domain, live_config_xml=loopback_config_xml() if args.dds_loopback else None)
+    print(f"studio: serving {url}  (Live: DDS domain {domain}{', loopback' if args.dds_loopback else ''}; Ctrl-C to stop)",
+          flush=True)
     if not args.no_browser:
         webbrowser.open(url)
     server = uvicorn.Server(uvicorn.Config(app, log_level="warning", ws="websockets-sansio"))
-    server.run(sockets=[sock])
+    try:
+        server.run(sockets=[sock])  # on Ctrl-C uvicorn shuts down (the lifespan closes DDS), then re-raises it
+    except KeyboardInterrupt:
+        pass
     return 0

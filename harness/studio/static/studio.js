@@ -18,6 +18,8 @@ const S = {
   viewData: null,
   layers: { truth: true, map: true, truthPath: true, posePath: true },
   snapshot: -1,
+  live: { ws: null, msg: null, map: [], pose: null, path: [], status: null, overlay: null, retry: null, fitted: false,
+          layers: { map: true, path: true, overlay: true } },
   lastFrameMs: 0,
   drawn: {},
 };
@@ -213,6 +215,12 @@ function render() {
       const p = d.poses[k]; const q = d.poses[Math.min(k + 1, d.poses.length - 1)];
       drawCar(p[1], p[2], Math.atan2(q[2] - p[2], q[1] - p[1]), "#c0392b");
     }
+  } else if (S.mode === "live") {
+    const L = S.live;
+    if (L.layers.overlay && L.overlay) { drawCircles(L.overlay.cones, 0.5, "#bbb"); drawn.overlay = drawCones(L.overlay.cones, { ring: true, minPx: 3 }); }
+    if (L.layers.path) drawPath(L.path, "#c0392b", 1.5, 0, 1);
+    if (L.layers.map) drawn.liveMap = drawCones(L.map, { minPx: 3.5 });
+    if (L.pose) { drawCar(L.pose.x, L.pose.y, L.pose.yaw, "#c0392b"); drawn.livePose = 1; }
   }
   S.drawn = drawn;
   S.lastFrameMs = performance.now() - t0;
@@ -432,8 +440,9 @@ $("upload-track").addEventListener("change", async () => {
 function setMode(mode) {
   S.mode = mode;
   document.querySelectorAll(".tab").forEach((b) => b.classList.toggle("active", b.dataset.tab === mode));
-  for (const m of ["draw", "drive", "view"]) $(`panel-${m}`).classList.toggle("hidden", m !== mode);
+  for (const m of ["draw", "drive", "view", "live"]) $(`panel-${m}`).classList.toggle("hidden", m !== mode);
   if (mode === "view") refreshRuns();
+  if (mode === "live") liveConnect(); else liveDisconnect();
   requestRender();
 }
 document.querySelectorAll(".tab").forEach((b) => b.addEventListener("click", () => setMode(b.dataset.tab)));
@@ -617,6 +626,110 @@ function drawLatencyChart(lat) {
   g.fillText(`median ${lat.median_us} p99 ${lat.p99_us} max ${lat.max_us}`, 40, 16);
 }
 
+// --- live -----------------------------------------------------------------------------------------------
+// The server reads the node's DDS topics (harness/studio/live.py) and sends a "live" message at a bounded
+// rate: the pose, the path points added since the last message, the map and the status when they changed.
+const MAX_LIVE_PATH = 20000;
+function liveConnect() {
+  const L = S.live;
+  clearTimeout(L.retry);
+  if (L.ws && L.ws.readyState <= WebSocket.OPEN) return;
+  const ws = new WebSocket(`ws://${location.host}/ws/live`);
+  L.ws = ws;
+  $("live-state").textContent = "connecting to the studio server…";
+  ws.onmessage = (ev) => { if (L.ws === ws) liveMessage(JSON.parse(ev.data)); };
+  ws.onclose = () => {
+    if (L.ws !== ws) return;
+    L.ws = null;
+    if (S.mode === "live") {
+      setLiveState("none", "the studio server closed the live connection; retrying…");
+      L.retry = setTimeout(liveConnect, 1000);
+    }
+  };
+}
+function liveDisconnect() {
+  const L = S.live;
+  clearTimeout(L.retry);
+  if (L.ws) { const ws = L.ws; L.ws = null; ws.close(); }
+}
+function setLiveState(kind, text) {
+  const el = $("live-state");
+  el.textContent = text;
+  el.className = `live-state ${kind}`;
+  el.dataset.state = kind;
+}
+function liveMessage(m) {
+  const L = S.live;
+  L.msg = m;
+  L.count = (L.count || 0) + 1;
+  if (m.path_reset) L.path = [];
+  if (m.path_append && m.path_append.length) {
+    L.path.push(...m.path_append);
+    if (L.path.length > MAX_LIVE_PATH) L.path.splice(0, L.path.length - MAX_LIVE_PATH);
+  }
+  if (m.map) { L.map = m.map.cones; if (!L.fitted && L.map.length) { L.fitted = true; fitTo(L.map); } }
+  if (m.status) L.status = m.status;
+  L.pose = m.pose;
+  const where = `DDS domain ${m.domain}${m.loopback ? " (loopback)" : ""}`;
+  if (m.error) setLiveState("none", m.error);
+  else if (!m.seen) {
+    const pubs = m.matched.map + m.matched.pose + m.matched.status;
+    setLiveState("none", pubs ? `a publisher matched on ${where}, no sample yet` :
+      `no node seen on ${where} (waiting ${m.waited_s.toFixed(0)} s)`);
+  } else if (m.silent) setLiveState("warn", `node silent for ${m.age_s.toFixed(1)} s on ${where}`);
+  else setLiveState("ok", `live: ${where}, ${L.map.length} cones in the map`);
+  const st = L.status;
+  $("live-mode").textContent = st ? st.backend_name : "–";
+  $("live-node-mode").textContent = st ? st.mode_name : "–";
+  $("live-algo").textContent = st ? `· ${st.algorithm}, lap ${st.fields.lap}` : "";
+  if (st) {
+    $("live-faults").innerHTML = st.fault_names.length
+      ? st.fault_names.map((n) => `<span class="fault" data-fault="${escapeHtml(n)}">${escapeHtml(n)}</span>`).join("")
+      : `<span class="nofault">no faults</span>`;
+    $("live-faults").dataset.faults = String(st.faults);
+    const f = st.fields, rows = [];
+    for (const k of Object.keys(f)) {
+      const v = f[k];
+      rows.push(`${k} ${v === null ? "–" : typeof v === "number" && !Number.isInteger(v) ? v.toFixed(3) : v}`);
+    }
+    $("live-counters").textContent = rows.join("\n");
+  }
+  if (L.pose) {
+    const p = L.pose;
+    $("live-pose").textContent = `x ${p.x.toFixed(2)} m  y ${p.y.toFixed(2)} m  yaw ${(p.yaw * 180 / Math.PI).toFixed(1)}°` +
+      (p.v_mps === null ? "" : `  v ${p.v_mps.toFixed(1)} m/s`);
+    if ($("live-follow").checked) {
+      const [px, py] = w2s(p.x, p.y), [w, h] = cssSize();
+      if (px < w * 0.15 || px > w * 0.85 || py < h * 0.15 || py > h * 0.85) { S.view.ox += w / 2 - px; S.view.oy += h / 2 - py; }
+    }
+  }
+  const rej = Object.entries(m.rejected).map(([k, v]) => `${k} ${v}`).join(", ") || "none";
+  $("live-rx").textContent = `samples   map ${m.samples.map}  pose ${m.samples.pose}  status ${m.samples.status}\n` +
+    `malformed map ${m.malformed.map}  pose ${m.malformed.pose}  status ${m.malformed.status}\n` +
+    `rejected  ${rej}\npublishers map ${m.matched.map}  pose ${m.matched.pose}  status ${m.matched.status}` +
+    (m.last_error ? `\nlast error: ${m.last_error}` : "");
+  $("live-rx").dataset.malformed = String(m.malformed.map + m.malformed.pose + m.malformed.status);
+  $("live-rx").dataset.rejected = String(Object.values(m.rejected).reduce((a, b) => a + b, 0));
+  requestRender();
+}
+document.querySelectorAll("[data-live-layer]").forEach((c) => c.addEventListener("change", () => { S.live.layers[c.dataset.liveLayer] = c.checked; requestRender(); }));
+$("live-fit").addEventListener("click", () => {
+  const L = S.live;
+  const pts = L.map.map((c) => [c[0], c[1]]).concat(L.overlay ? L.overlay.cones : []).concat(L.pose ? [[L.pose.x, L.pose.y]] : []);
+  fitTo(pts);
+});
+$("live-overlay").addEventListener("change", async () => {
+  const p = $("live-overlay").value;
+  if (!p) { S.live.overlay = null; requestRender(); return; }
+  try {
+    const r = await api("/api/track/load", { path: p });
+    S.live.overlay = r.track;
+    if (!S.live.map.length) fitTo(r.track.cones);
+    setStatus(`overlay ${r.path} (${r.track.cones.length} cones)`);
+  } catch (e) { setStatus(e.message, true); }
+  requestRender();
+});
+
 // --- start ----------------------------------------------------------------------------------------------
 window.addEventListener("resize", resize);
 (async function init() {
@@ -627,6 +740,8 @@ window.addEventListener("resize", resize);
     S.info = info;
     const sel = $("repo-tracks");
     sel.innerHTML = `<option value="">(choose)</option>` + info.tracks.map((t) => `<option>${escapeHtml(t)}</option>`).join("");
+    $("live-overlay").innerHTML = `<option value="">(none)</option>` + info.tracks.map((t) => `<option>${escapeHtml(t)}</option>`).join("");
+    $("live-state").textContent = `DDS domain ${info.live.domain}${info.live.loopback ? " (loopback)" : ""}: open this tab to listen`;
     if (info.node_error) setStatus(info.node_error, true); else setStatus(`workdir ${info.workdir}`);
   } catch (e) { setStatus(e.message, true); }
   trackChanged();
