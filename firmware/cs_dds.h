@@ -161,13 +161,16 @@ typedef enum {
     CS_DDS_MODE_STARTING = coneslam_msgs_msg_Status_Constants_MODE_STARTING,
     CS_DDS_MODE_MAPPING = coneslam_msgs_msg_Status_Constants_MODE_MAPPING,
     CS_DDS_MODE_LOCALISATION = coneslam_msgs_msg_Status_Constants_MODE_LOCALISATION,
-    CS_DDS_MODE_REPLAY = coneslam_msgs_msg_Status_Constants_MODE_REPLAY
+    CS_DDS_MODE_REPLAY = coneslam_msgs_msg_Status_Constants_MODE_REPLAY,
+    CS_DDS_MODE_RELOCALISATION = coneslam_msgs_msg_Status_Constants_MODE_RELOCALISATION
 } cs_dds_mode_t;
 
 /* Status.backend_mode carries cs_mode_t as it is: the IDL's constants are its values. */
 _Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_MAPPING == CS_MODE_MAPPING, "backend mode differs from the IDL");
 _Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_CLOSING == CS_MODE_CLOSING, "backend mode differs from the IDL");
 _Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_LOCALISING == CS_MODE_LOCALISING,
+               "backend mode differs from the IDL");
+_Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_RELOCALISING == CS_MODE_RELOCALISING,
                "backend mode differs from the IDL");
 
 /* ---- configuration (start-up only) -------------------------------------------------------------- */

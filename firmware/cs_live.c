@@ -336,7 +336,10 @@ static void live_status(live_t *L, int64_t now_rt, uint32_t faults) {
     memset(&s, 0, sizeof s);
     cs_dds_status_fill(&s, &g_slam, cs_dds_counters(&g_dds));
     s.stamp_us = now_rt;
-    s.mode = s.backend_mode == CS_MODE_LOCALISING ? CS_DDS_MODE_LOCALISATION : CS_DDS_MODE_MAPPING;
+    /* RELOCALISING (a known map, the pose not found yet) is not MAPPING: nothing is mapped or fused. */
+    s.mode = s.backend_mode == CS_MODE_LOCALISING     ? CS_DDS_MODE_LOCALISATION
+             : s.backend_mode == CS_MODE_RELOCALISING ? CS_DDS_MODE_RELOCALISATION
+                                                      : CS_DDS_MODE_MAPPING;
     s.algorithm = L->algo;
     s.latency_count = g_loop.frame_latency.count;
     s.latency_median_us = (uint32_t)cs_latency_quantile_us(&g_loop.frame_latency, 0.5);

@@ -225,6 +225,16 @@ static void backend_json(FILE *s, const cs_slam_t *slam) {
             b.max_correction_m, (unsigned long long)b.record_overflow, (unsigned long long)b.numeric_failures,
             b.calib_gyro_bias_radps, b.calib_curvature_radpm, b.calib_speed_scale, b.calib_slip_pmps2, b.adoptions,
             (unsigned long long)b.frames_solving);
+#ifndef CS_NO_LOAD_MAP /* a core without known maps (cs_checkpoint.h) has no reloc fields */
+    /* The re-localisation on a known map (cs_slam_load_map; docs/backend.md, "Known maps"). */
+    fprintf(s, "  \"reloc\": {\"loaded\": %s, \"found\": %s, \"failed\": %s, \"known_cones\": %u, \"frames\": %u, "
+               "\"searches\": %u, \"rejected\": %u, \"local_cones\": %u, \"matches\": %u, \"rival_matches\": %u, "
+               "\"rms_m\": %.9g, \"travel_m\": %.9g, \"stamp_us\": %lld, \"work\": %llu},\n",
+            b.reloc_loaded ? "true" : "false", b.reloc_found ? "true" : "false", b.reloc_failed ? "true" : "false",
+            b.reloc_known_cones, b.reloc_frames, b.reloc_searches, b.reloc_rejected, b.reloc_local_cones, b.reloc_matches,
+            b.reloc_rival_matches, b.reloc_rms_m, b.reloc_travel_m, (long long)b.reloc_stamp_us,
+            (unsigned long long)b.reloc_work);
+#endif
 }
 
 /* "health": the word at the end, every bit ever set, and per bit how often it was raised and cleared. */

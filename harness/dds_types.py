@@ -167,6 +167,7 @@ class StatusConstants:
     MODE_MAPPING = 1
     MODE_LOCALISATION = 2
     MODE_REPLAY = 3
+    MODE_RELOCALISATION = 4
     FAULT_CAN_SILENT = 1
     FAULT_PERCEPTION_SILENT = 2
     FAULT_CAN_REJECTS = 4
@@ -184,6 +185,7 @@ class StatusConstants:
     BACKEND_MAPPING = 0
     BACKEND_CLOSING = 1
     BACKEND_LOCALISING = 2
+    BACKEND_RELOCALISING = 3
 
 
 TAG_NAMES: dict[int, str] = {0: "unknown", 1: "blue", 2: "yellow", 3: "orange", 4: "big_orange"}

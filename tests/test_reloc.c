@@ -92,6 +92,8 @@ typedef struct {
 static track_t g_track, g_other;
 static double g_sigma_range_m = 0.05, g_sigma_bearing_rad = 0.01; /* the simulated detections' noise */
 static bool g_colourless;                                          /* detections without colour */
+static double g_false_per_frame;  /* false detections per frame (uniform over the field of view within 12 m) */
+static double g_p_miss;           /* probability that a visible cone is not detected in a frame */
 static cs_slam_t g_slam, g_slam2;
 static cs_landmark_t g_known[CS_MAX_LANDMARKS + 1];
 
@@ -343,6 +345,9 @@ static void drive(const track_t *t, cs_slam_t *slam, double s0_m, double dist_m,
                 if (r > 12.0 || r < 1.0 || fabs(b) > 1.0) {
                     continue;
                 }
+                if (g_p_miss > 0.0 && cs_rng_uniform(&rng) < g_p_miss) {
+                    continue;
+                }
                 double rn = r + g_sigma_range_m * cs_rng_gauss(&rng), bn = b + g_sigma_bearing_rad * cs_rng_gauss(&rng);
                 uint32_t pos = n;
                 if (n == CS_MAX_CONES_PER_FRAME) {
@@ -362,6 +367,14 @@ static void drive(const track_t *t, cs_slam_t *slam, double s0_m, double dist_m,
                 cones[pos].x_m = rn * cs_cos(bn);
                 cones[pos].y_m = rn * cs_sin(bn);
                 cones[pos].tag = g_colourless ? CS_TAG_UNKNOWN : t->tag[j];
+            }
+            /* False detections: at most one a frame, with probability g_false_per_frame, of any colour. */
+            if (g_false_per_frame > 0.0 && n < CS_MAX_CONES_PER_FRAME && cs_rng_uniform(&rng) < g_false_per_frame) {
+                double rf = 1.0 + 11.0 * cs_sqrt(cs_rng_uniform(&rng)), bf = 2.0 * cs_rng_uniform(&rng) - 1.0;
+                cones[n].x_m = rf * cs_cos(bf);
+                cones[n].y_m = rf * cs_sin(bf);
+                cones[n].tag = (cs_tag_t)(uint32_t)(cs_rng_uniform(&rng) * 3.0) ; /* unknown, blue or yellow */
+                n++;
             }
             cs_frame_t f = {t0_us + (cs_time_us_t)llround(next_frame_s * 1e6), n, cones};
             cs_backend_status_t before;
@@ -980,6 +993,60 @@ static void global_search_sweep(void) {
     g_sigma_bearing_rad = 0.01;
 }
 
+/* The harness simulator's camera (harness/sensors.py): range / bearing noise 0.1 m / 0.1 rad (1 m across
+ * the bearing at 10 m), 10 % of the visible cones missed, 0.2 false detections a frame, driven at 10 m/s
+ * from starts every 20 m with a hint 1.2 m and 0.12 rad off (radius 2 m, 0.2 rad): the realistic resume.
+ * The local map of the first commit (an unweighted mean within 1 m) found none of these. */
+static void camera_noise_hint_found(void) {
+    build_loop(&g_track);
+    g_sigma_range_m = 0.1;
+    g_sigma_bearing_rad = 0.1;
+    g_false_per_frame = 0.2;
+    g_p_miss = 0.1;
+    for (int a = 0; a < 2; a++) {
+        cs_algorithm_t algo = a == 0 ? CS_ALGO_FASTSLAM2 : CS_ALGO_EKF;
+        uint32_t runs = 0, found = 0, wrong = 0;
+        double worst_err = 0.0, sum_travel = 0.0, worst_travel = 0.0, worst_final = 0.0;
+        for (double s0 = 0.0; s0 < g_track.total_m; s0 += 20.0) {
+            cs_params_t p;
+            params_for(&p);
+            p.obs_sigma_range_m = 0.1;
+            p.obs_sigma_bearing_rad = 0.1;
+            cs_pose_t truth = track_pose(&g_track, s0);
+            cs_pose_t hint = {truth.x_m + 1.0, truth.y_m - 0.66, truth.yaw_rad + 0.12};
+            CS_CHECK_EQ_INT(cs_slam_init(&g_slam, algo, &p, hint, 5), CS_OK);
+            uint32_t n = known_map(&g_track, 0.03, 11, g_known);
+            cs_known_map_t m = map_of(g_known, n, hint, 2.0, 0.2);
+            CS_CHECK_EQ_INT(cs_slam_load_map(&g_slam, &m), CS_OK);
+            drive_t d;
+            drive(&g_track, &g_slam, s0, 100.0, 10.0, 70 + (uint64_t)s0, false, &d);
+            cs_backend_status_t b;
+            CS_CHECK_EQ_INT(cs_slam_backend_status(&g_slam, &b), CS_OK);
+            runs++;
+            if (b.reloc_found) {
+                found++;
+                wrong += d.err_at_find_m > 0.3 ? 1u : 0u;
+                worst_err = d.err_at_find_m > worst_err ? d.err_at_find_m : worst_err;
+                worst_final = d.final_err_m > worst_final ? d.final_err_m : worst_final;
+                sum_travel += b.reloc_travel_m;
+                worst_travel = b.reloc_travel_m > worst_travel ? b.reloc_travel_m : worst_travel;
+            }
+        }
+        CS_CHECK_EQ_INT(wrong, 0);
+        CS_CHECK_EQ_INT(found, runs);
+        CS_CHECK(worst_final <= 0.3);
+        printf("  loop %s, camera noise 0.1 m / 0.1 rad, 10 %% missed, 0.2 false a frame, 10 m/s, hint 1.2 m / 0.12 "
+               "rad off: found %u of %u starts, wrong %u, worst error at the find %.3f m, driving to the find mean "
+               "%.1f m / worst %.1f m, worst final error %.3f m\n",
+               algo_name(algo), found, runs, wrong, worst_err, found ? sum_travel / found : 0.0, worst_travel,
+               worst_final);
+    }
+    g_sigma_range_m = 0.05;
+    g_sigma_bearing_rad = 0.01;
+    g_false_per_frame = 0.0;
+    g_p_miss = 0.0;
+}
+
 static void deterministic(void) {
     build_loop(&g_track);
     for (int a = 0; a < 2; a++) {
@@ -1047,6 +1114,6 @@ static void no_heap(void) {
 
 CS_TEST_MAIN(CS_CASE(bad_arguments), CS_CASE(ids_and_calibration_kept), CS_CASE(skidpad_start_at_hint),
              CS_CASE(accel_start_at_hint), CS_CASE(small_window_first_frames), CS_CASE(global_search_finds_pose),
-             CS_CASE(offset_hint_found), CS_CASE(global_search_sweep), CS_CASE(other_track_not_found), CS_CASE(similar_track_sweep), CS_CASE(symmetric_track_ambiguous),
+             CS_CASE(offset_hint_found), CS_CASE(global_search_sweep), CS_CASE(camera_noise_hint_found), CS_CASE(other_track_not_found), CS_CASE(similar_track_sweep), CS_CASE(symmetric_track_ambiguous),
              CS_CASE(skidpad_needs_hint_without_colour),
              CS_CASE(keep_mapping_maps_beyond), CS_CASE(deterministic), CS_CASE(no_heap))

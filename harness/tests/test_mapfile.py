@@ -345,14 +345,15 @@ def test_power_cut_every_restart_resumes_and_no_cone_is_lost(power_cuts: dict) -
     assert all(not r["lost"] for r in tried), f"confirmed cones lost:\n{power_cuts['report']}\n({power_cuts['dir']})"
 
 
-# MEASURED with this tree's core (02:30-02:45 UTC, two runs): 20 kills, 20 resp. 18 restarts from a
-# checkpoint, all resumed, 0 cones lost; after a 0.2-1.0 s restart gap the core's re-localisation
-# (cs_reloc.c) reported LOCALISING in 0-1 restarts, 1 resp. 2 were within 0.3 m; the others stayed
-# RELOCALISING, dead-reckoning from the hint (excess 3.8 to 150 m). Known-map starts with the pose given
-# localise (test_known_map_start_on_a_layout); the search with a hint radius > 0 found no pose in any run
-# here, also on skidpad/acceleration with a 1 m radius.
-@pytest.mark.xfail(strict=True, reason="the core's re-localisation with a hint radius > 0 does not find the pose "
-                                       "yet: MEASURED 1/20 restarts within 0.3 m (see the comment above)")
+# MEASURED (03:29-03:34 UTC, two runs, after the local map was made information-weighted,
+# docs/backend.md): 20 kills, 19 resp. 20 restarts from a checkpoint, all resumed, 0 cones lost, 19 of 19
+# resp. 20 re-localised (before: 0-1 of 20), but mostly after 2-3 s of driving: the pose over 1-3 s after
+# the restart is still the hint dead-reckoned over the restart gap for most of that window, excess up to
+# 17.5-18.7 m, 0/19 resp. 1/20 within 0.3 m. Autocross driven 3 laps (seed 5000), cut at 20 random moments (the `moments` way),
+# 0.2-1.0 s gaps: 20/20 found, 0.9-83 s after the restart (median 7 s; the rival rule refuses straights),
+# 1 within 1 s and 0.3 m.
+@pytest.mark.xfail(strict=True, reason="re-localised in every restart, but after 2-3 s of driving, not 1 s: "
+                                       "MEASURED 0/19 and 1/20 within 0.3 m over 1-3 s (see the comment above)")
 def test_power_cut_pose_recovered_within_a_second(power_cuts: dict) -> None:
     resumed = [r for r in power_cuts["rows"] if r.get("resumed")]
     assert resumed and all(r["localised"] and r["excess_m"] <= POSE_BAR_M for r in resumed), power_cuts["report"]
@@ -386,6 +387,125 @@ def test_known_map_start_on_a_layout(build_dir: Path, layout_runs: dict[str, Pat
     print(f"{layout}: pose RMSE after 1 s {rmse:.3f} m, max {np.max(err[after]):.3f} m; events:\n{events}")
     assert ",mode,LOCALISING" in events, f"{layout}: never localised on the known map ({d})"
     assert rmse <= KNOWN_MAP_RMSE_M, f"{layout}: pose RMSE {rmse:.3f} m > {KNOWN_MAP_RMSE_M} m ({d})"
+
+
+# ------------------------------------------------------------------- known-map start with a search
+
+# The hint handed to the core is off the truth by this much (the run's track.csv car_start moved), so the
+# pose RMSE can only meet its bar if the search found the pose; the search window is wider than the offset.
+HINT_OFFSET = (0.6, -0.4, 0.05)  # x_m, y_m, yaw_rad
+HINT_RADIUS_M, HINT_YAW_RAD = 1.5, 0.15
+
+
+def _offset_start(run: Path, dst: Path) -> Path:
+    """run copied to dst with its track.csv car_start (the replay's hint) moved by HINT_OFFSET."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for p in run.iterdir():
+        if p.is_file():
+            (dst / p.name).write_bytes(p.read_bytes())
+    lines = (run / "track.csv").read_text().splitlines(keepends=True)
+    out = []
+    for ln in lines:
+        f = ln.rstrip("\n").split(",")
+        if f[0] == "car_start":
+            f[1] = f"{float(f[1]) + HINT_OFFSET[0]:.4f}"
+            f[2] = f"{float(f[2]) + HINT_OFFSET[1]:.4f}"
+            f[3] = f"{float(f[3]) + HINT_OFFSET[2]:.6f}"
+            ln = ",".join(f) + "\n"
+        out.append(ln)
+    (dst / "track.csv").write_text("".join(out))
+    return dst
+
+
+@pytest.fixture(scope="module")
+def searched_layouts(build_dir: Path, layout_runs: dict[str, Path]) -> dict[str, dict]:
+    """Each layout started on its tracks/ CSV with a hint HINT_OFFSET off the truth, searched within
+    HINT_RADIUS_M / HINT_YAW_RAD: when the pose was found and the pose error after it."""
+    res = {}
+    for layout, run in layout_runs.items():
+        d = _out(f"searched_{layout}")
+        moved = _offset_start(run, d / "run_in")
+        ini = _ini(d, f"[persist]\nstart_map_hint_radius_m = {HINT_RADIUS_M}\nstart_map_hint_yaw_rad = {HINT_YAW_RAD}\n")
+        r = run_replay(moved, d / "run", seed=1, node=node_binary(build_dir), config=ini,
+                       extra_args=["--map", str(REPO_ROOT / "tracks" / f"{layout}.csv")])
+        truth = evaluate.load_truth_csv(run / "truth.csv")
+        poses = evaluate.load_poses_csv(d / "run" / "poses.csv")
+        err = _pose_error(poses, truth)
+        rl = r.stats["reloc"]
+        moving_s = float(truth.t_s[np.argmax(np.hypot(*(truth.xy_m - truth.xy_m[0]).T) > 0.05)])
+        found_s = rl["stamp_us"] * 1e-6 - poses.t_s[0] if rl["found"] else float("nan")
+        after = poses.t_s >= (rl["stamp_us"] * 1e-6 if rl["found"] else np.inf)
+        rmse = float(np.sqrt(np.mean(err[after] ** 2))) if np.any(after) else float("nan")
+        report = (f"{layout}: hint {HINT_OFFSET} off, window {HINT_RADIUS_M} m / {HINT_YAW_RAD} rad: found "
+                  f"{rl['found']} {found_s:.2f} s after the first frame ({found_s - (moving_s - poses.t_s[0]):.2f} s "
+                  f"of driving, {rl['travel_m']:.1f} m), {rl['searches']} searches, {rl['matches']} of "
+                  f"{rl['local_cones']} matched, rival {rl['rival_matches']}, rms {rl['rms_m']:.3f} m; pose RMSE after "
+                  f"the find {rmse:.3f} m ({d})")
+        print(report)
+        res[layout] = {"stats": r.stats, "rmse": rmse, "found_s": found_s, "driving_s": found_s - (moving_s - poses.t_s[0]),
+                       "events": (d / "run" / "events.csv").read_text(), "report": report}
+    return res
+
+
+@pytest.mark.parametrize("layout", ["skidpad", "acceleration"])
+def test_known_map_start_with_a_search(searched_layouts: dict, layout: str) -> None:
+    """With a hint radius > 0 the core searches; RELOCALISING is reported (events.csv, stats.json), then
+    LOCALISING at the pose found, and the pose after it meets the known-map bar."""
+    m = searched_layouts[layout]
+    ev = [ln.split(",") for ln in m["events"].splitlines()[1:]]
+    modes = [e[2] for e in ev if e[1] == "mode"]
+    assert modes[:2] == ["RELOCALISING", "LOCALISING"], m["report"]
+    assert m["stats"]["reloc"]["found"] and m["stats"]["backend"]["mode"] == "LOCALISING", m["report"]
+    assert m["rmse"] <= KNOWN_MAP_RMSE_M, m["report"]
+
+
+# MEASURED (seed 3, the hint 0.72 m / 0.05 rad off, window 1.5 m / 0.15 rad): skidpad found 4.1 s after
+# the first frame (3.0 s of driving, 17.8 m), acceleration 3.7 s (2.6 s, 14.7 m), pose RMSE after the find
+# 0.032 / 0.050 m; seeds 5000/5001 (windows 1 m / 0.1 rad and 2 m / 0.2 rad, the hint on the truth)
+# 2.0-2.7 s of driving. The local map keeps only detections placed to
+# within 0.8 m across their bearing (8 m at the simulator's 0.1 rad) and uses a cone once it is placed to
+# 0.2 m: the eight cones a search needs are the ones the car has nearly passed.
+@pytest.mark.xfail(strict=True, reason="the pose is found after 2-3 s of driving, not within the first second "
+                                       "(MEASURED: see the comment above)")
+@pytest.mark.parametrize("layout", ["skidpad", "acceleration"])
+def test_known_map_search_within_the_first_second(searched_layouts: dict, layout: str) -> None:
+    m = searched_layouts[layout]
+    assert m["driving_s"] <= 1.0, m["report"]
+
+
+def test_relocalising_is_reported_and_checkpointed(build_dir: Path, layout_runs: dict[str, Path]) -> None:
+    """While the pose is searched for: stats.json and events.csv say RELOCALISING, and a checkpoint then
+    carries mode RELOCALISING (the map file's mode names include it) and reads back."""
+    d = _out("relocalising")
+    cut = _truncate_run(layout_runs["skidpad"], d / "cut_run", 1.5)  # standing at the start: not found yet
+    ini = _ini(d, "[persist]\ncheckpoint_period_s = 0.2\nstart_map_hint_radius_m = 1\nstart_map_hint_yaw_rad = 0.1\n")
+    r = run_replay(cut, d / "run", seed=1, node=node_binary(build_dir), config=ini,
+                   extra_args=["--map", str(REPO_ROOT / "tracks" / "skidpad.csv"), "--checkpoint-dir", str(d / "ck")])
+    assert r.stats["backend"]["mode"] == "RELOCALISING", r.stats["backend"]
+    assert r.stats["reloc"]["loaded"] and not r.stats["reloc"]["found"] and r.stats["reloc"]["frames"] > 0
+    assert (d / "run" / "events.csv").read_text().splitlines()[1].endswith(",mode,RELOCALISING")
+    ck = mapfile.read_mapfile(d / "ck" / "checkpoint.map")
+    assert ck.mode == "RELOCALISING" and len(ck) == 76, (ck.mode, len(ck))  # the known map, whole
+    # The node resumes from it (a RELOCALISING checkpoint is a valid one).
+    rr = run_replay(layout_runs["skidpad"], d / "resumed", seed=1, node=node_binary(build_dir),
+                    extra_args=["--resume", str(d / "ck" / "checkpoint.map")], check=False)
+    assert rr.returncode == 0 and rr.stats["persist"]["load_status"] == 0, rr.log
+
+
+def test_reloc_failed_raises_persist(build_dir: Path, layout_runs: dict[str, Path]) -> None:
+    """A known map the car is not on (acceleration's map, skidpad driven): the search refuses every pose,
+    reloc_failed after [reloc] reloc_max_time_s raises PERSIST (faults.csv, stats.json), the mode stays
+    RELOCALISING and no pose is accepted."""
+    d = _out("reloc_failed")
+    ini = _ini(d, "[persist]\nstart_map_hint_radius_m = 2\nstart_map_hint_yaw_rad = 0.2\n[reloc]\nreloc_max_time_s = 5\n")
+    r = run_replay(layout_runs["skidpad"], d / "run", seed=1, node=node_binary(build_dir), config=ini,
+                   extra_args=["--map", str(REPO_ROOT / "tracks" / "acceleration.csv")])
+    rl = r.stats["reloc"]
+    print(f"wrong map: {rl}")
+    assert not rl["found"] and rl["failed"] and rl["searches"] > 0 and rl["rejected"] == rl["searches"], rl
+    assert r.stats["backend"]["mode"] == "RELOCALISING"
+    assert r.stats["health"]["seen"] & 1024 and r.stats["health"]["faults"] & 1024, r.stats["health"]
+    assert "PERSIST" in (d / "run" / "faults.csv").read_text()
 
 
 # ------------------------------------------------------------------------- resume at chosen moments
@@ -456,10 +576,10 @@ def test_resume_at_a_chosen_moment_keeps_every_cone(moments: dict, moment: str) 
     assert m["rows"][0]["localised"], m["report"]
 
 
-# MEASURED (this tree's core): gap 0 s (pose given) localised, excess 0.05-0.07 m (1.9 m for lap 1 when
-# the uninterrupted run closes the lap: the resumed run keeps the first lap's drift, a loaded map is not
-# closed onto, docs/backend.md); gaps 0.5 and 1 s never localised (excess 10-156 m), both moments.
-@pytest.mark.xfail(strict=True, reason="the core's re-localisation does not find the pose after a restart gap yet "
+# MEASURED (03:29 UTC): gap 0 s (pose given) localised, excess 0.047 m (lap 1) / 0.133 m (lap 2); gaps 0.5
+# and 1 s now re-localised in both moments (before: never), but after 2-3 s of driving, so the window
+# 1-3 s after the restart holds dead-reckoning: excess 10.4 / 22.8 m (lap 1), 6.1 / 14.4 m (lap 2).
+@pytest.mark.xfail(strict=True, reason="re-localised after a restart gap, but not within 1 s of driving "
                                        "(MEASURED: see the comment above)")
 @pytest.mark.parametrize("moment", sorted(MOMENTS))
 def test_resume_at_a_chosen_moment_recovers_the_pose(moments: dict, moment: str) -> None:

@@ -376,9 +376,14 @@ typedef struct {
 /* A cone of the local map: detections gathered in the car's odometry frame (the frame in which the
  * first frame after the load found the car at the origin, heading 0) while the pose is searched for. */
 typedef struct {
-    double x_m;
-    double y_m;
-    uint32_t n;            /* detections averaged into it */
+    double x_m;            /* the mean of its detections, each weighted by its information (range and */
+    double y_m;            /* bearing noise: a far detection is metres wide across its bearing) */
+    double info_xx;        /* the information matrix (sum of the detections' inverse covariances, 1/m^2) */
+    double info_xy;
+    double info_yy;
+    double info_x;         /* ... and vector (sum of inverse covariance x point, 1/m) */
+    double info_y;
+    uint32_t n;            /* detections fused into it */
     uint8_t votes[4];      /* colour votes: blue, yellow, orange, big orange */
     double last_travel_m;  /* driving at its last detection */
 } cs_reloc_cone_t;

@@ -6,8 +6,11 @@
  * a run, not a map), so the loaded map stays the reference for the whole run.
  *
  * Search: until the pose is found, frames are not fused (the filter would map them as new cones from a
- * wrong pose) but gathered into a local map in the car's odometry frame. Once it holds reloc_min_cones
- * cones seen twice (and the car drove reloc_min_travel_m), the local map, taken about its centroid, is
+ * wrong pose) but gathered into a local map in the car's odometry frame, each detection fused with its
+ * own information (range noise along its line of sight, range x bearing noise across it), associated by
+ * Mahalanobis distance, those wider than LOCAL_MAX_ACROSS_M across left out. Once it holds
+ * reloc_min_cones cones seen twice and placed to LOCAL_READY_SIGMA_M (and the car drove
+ * reloc_min_travel_m), the local map, taken about its centroid, is
  * voted onto the known map: for each rotation within the hint's heading window, every same-colour
  * (local, known) pair votes for the position of the centroid it implies, on 0.5 m cells, only where
  * the car's start then lies within the hint's radius (the same vote as the closure search,
@@ -32,7 +35,10 @@
 #define CELL_M 0.5
 #define CELL_LIMIT 32000        /* cells from the map's centre: +-16 km */
 #define HASH_EMPTY UINT32_MAX
-#define LOCAL_MERGE_M 1.0       /* a detection this close to a local cone of its colour is that cone */
+#define LOCAL_GATE_CHI2 9.21    /* a detection joins a local cone within this Mahalanobis distance^2 (99 %, 2 dof) */
+#define LOCAL_FLOOR_M2 (0.05 * 0.05) /* added to a detection's variances: the odometry between frames */
+#define LOCAL_MAX_ACROSS_M 0.8  /* detections wider than this across their bearing (sigma) are left out */
+#define LOCAL_READY_SIGMA_M 0.2 /* a local cone placed this well is used by the search */
 #define COV_FLOOR_M2 (0.02 * 0.02)
 #define RIVAL_SHIFT_M 1.5
 #define RIVAL_ROT_RAD 0.2
@@ -332,18 +338,58 @@ static void local_evict_old(cs_reloc_t *r, double keep_from_m) {
     r->n_local = k;
 }
 
-static void local_add(cs_reloc_t *r, const cs_obs_t *o) {
+/* The local cone's covariance (its information inverted); false while it has no information. */
+static bool local_cov(const cs_reloc_cone_t *l, double *xx, double *xy, double *yy) {
+    double det = l->info_xx * l->info_yy - l->info_xy * l->info_xy;
+    if (!(det > 0.0)) {
+        return false;
+    }
+    *xx = l->info_yy / det;
+    *xy = -l->info_xy / det;
+    *yy = l->info_xx / det;
+    return true;
+}
+
+/* A detection joins the local cone of its colour it is likeliest to be (Mahalanobis distance over both
+ * covariances within LOCAL_GATE_CHI2), else starts one; it is fused with its own information, so a far
+ * detection (sigma across its bearing = range x obs_sigma_bearing_rad: 1 m at 10 m) moves a cone seen
+ * from close by little. An unweighted mean within 1 m left the local maps of simulated runs with a
+ * median error of 0.5-0.7 m against the truth (docs/backend.md). */
+static void local_add(cs_reloc_t *r, const cs_params_t *p, const cs_obs_t *o) {
     double s, c;
     cs_sincos(r->odo.yaw_rad, &s, &c);
     double x = r->odo.x_m + c * o->x_m - s * o->y_m, y = r->odo.y_m + s * o->x_m + c * o->y_m;
+    /* The detection's covariance in the odometry frame: range along its line of sight, range x bearing
+     * across it. */
+    double range = cs_sqrt(o->x_m * o->x_m + o->y_m * o->y_m);
+    double ux = 1.0, uy = 0.0;
+    if (range > 1e-6) {
+        double bx = o->x_m / range, by = o->y_m / range;
+        ux = c * bx - s * by;
+        uy = s * bx + c * by;
+    }
+    if (range * p->obs_sigma_bearing_rad > LOCAL_MAX_ACROSS_M) {
+        return; /* too wide across its bearing to tell two neighbouring cones apart: joins the wrong one */
+    }
+    double vr = p->obs_sigma_range_m * p->obs_sigma_range_m + LOCAL_FLOOR_M2;
+    double vt = range * p->obs_sigma_bearing_rad * range * p->obs_sigma_bearing_rad + LOCAL_FLOOR_M2;
+    double zxx = vr * ux * ux + vt * uy * uy, zxy = (vr - vt) * ux * uy, zyy = vr * uy * uy + vt * ux * ux;
     uint32_t best = CS_SLOT_NONE;
-    double best_d2 = LOCAL_MERGE_M * LOCAL_MERGE_M;
+    double best_m2 = LOCAL_GATE_CHI2;
     for (uint32_t i = 0; i < r->n_local; i++) {
         cs_reloc_cone_t *l = &r->local[i];
-        double mx = l->x_m / (double)l->n, my = l->y_m / (double)l->n;
-        double d2 = (mx - x) * (mx - x) + (my - y) * (my - y);
-        if (d2 < best_d2 && cs_tag_compatible(o->tag, votes_tag(l->votes))) {
-            best_d2 = d2;
+        double pxx, pxy, pyy;
+        if (!cs_tag_compatible(o->tag, votes_tag(l->votes)) || !local_cov(l, &pxx, &pxy, &pyy)) {
+            continue;
+        }
+        double dx = x - l->x_m, dy = y - l->y_m;
+        double sxx = pxx + zxx, sxy = pxy + zxy, syy = pyy + zyy, det = sxx * syy - sxy * sxy;
+        if (!(det > 0.0)) {
+            continue;
+        }
+        double m2 = (syy * dx * dx - 2.0 * sxy * dx * dy + sxx * dy * dy) / det;
+        if (m2 < best_m2) {
+            best_m2 = m2;
             best = i;
         }
     }
@@ -366,8 +412,18 @@ static void local_add(cs_reloc_t *r, const cs_obs_t *o) {
         memset(&r->local[best], 0, sizeof r->local[best]);
     }
     cs_reloc_cone_t *l = &r->local[best];
-    l->x_m += x;
-    l->y_m += y;
+    double det = zxx * zyy - zxy * zxy; /* > 0: both variances carry the floor */
+    double ixx = zyy / det, ixy = -zxy / det, iyy = zxx / det;
+    l->info_xx += ixx;
+    l->info_xy += ixy;
+    l->info_yy += iyy;
+    l->info_x += ixx * x + ixy * y;
+    l->info_y += ixy * x + iyy * y;
+    double lxx, lxy, lyy;
+    if (local_cov(l, &lxx, &lxy, &lyy)) {
+        l->x_m = lxx * l->info_x + lxy * l->info_y;
+        l->y_m = lxy * l->info_x + lyy * l->info_y;
+    }
     l->n++;
     if (o->tag != CS_TAG_UNKNOWN && l->votes[(int)o->tag - 1] < UINT8_MAX) {
         l->votes[(int)o->tag - 1]++;
@@ -375,10 +431,21 @@ static void local_add(cs_reloc_t *r, const cs_obs_t *o) {
     l->last_travel_m = r->travel_m;
 }
 
+/* A local cone the search may use: seen twice and placed to within LOCAL_READY_SIGMA_M (the root of
+ * its covariance's larger diagonal entry). */
+static bool local_usable(const cs_reloc_cone_t *l) {
+    double xx, xy, yy;
+    if (l->n < 2 || !local_cov(l, &xx, &xy, &yy)) {
+        return false;
+    }
+    double v = xx > yy ? xx : yy;
+    return v <= LOCAL_READY_SIGMA_M * LOCAL_READY_SIGMA_M;
+}
+
 static uint32_t local_ready(const cs_reloc_t *r) {
     uint32_t n = 0;
     for (uint32_t i = 0; i < r->n_local; i++) {
-        n += r->local[i].n >= 2 ? 1u : 0u;
+        n += local_usable(&r->local[i]) ? 1u : 0u;
     }
     return n;
 }
@@ -397,11 +464,11 @@ static void search_start(cs_slam_t *slam) {
     double cx = 0.0, cy = 0.0, reach = 0.0;
     for (uint32_t i = 0; i < r->n_local; i++) {
         const cs_reloc_cone_t *l = &r->local[i];
-        if (l->n < 2) {
+        if (!local_usable(l)) {
             continue;
         }
-        r->s_x_m[n] = l->x_m / (double)l->n;
-        r->s_y_m[n] = l->y_m / (double)l->n;
+        r->s_x_m[n] = l->x_m;
+        r->s_y_m[n] = l->y_m;
         r->s_tag[n] = votes_tag(l->votes);
         cx += r->s_x_m[n];
         cy += r->s_y_m[n];
@@ -874,7 +941,7 @@ void cs_reloc_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *m
     st->reloc_travel_m = r->travel_m;
     local_evict_old(r, r->travel_m - p->reloc_local_travel_m);
     for (uint32_t k = 0; k < n_obs; k++) {
-        local_add(r, &obs[k]);
+        local_add(r, p, &obs[k]);
     }
     double work = 0.0;
     if (r->phase == CS_RELOC_GATHER && r->travel_m >= p->reloc_min_travel_m && r->travel_m >= r->next_search_m &&

@@ -10,6 +10,8 @@ uint8 MODE_MAPPING=1
 uint8 MODE_LOCALISATION=2
 # fed from a recorded run, not live inputs
 uint8 MODE_REPLAY=3
+# on a known map (--map, a resumed checkpoint), the pose not found yet (backend_mode RELOCALISING)
+uint8 MODE_RELOCALISATION=4
 # fault bits (Status_.faults), computed by firmware/cs_health.c live and in replay. Two kinds:
 #  - conditions, set exactly while they hold (CAN_SILENT, PERCEPTION_SILENT, LOW_NEFF, CAN_DOWN,
 #    WHEEL_SILENT, STEER_SILENT);
@@ -60,6 +62,8 @@ uint8 BACKEND_MAPPING=0
 uint8 BACKEND_CLOSING=1
 # the corrected map was adopted: the pose is tracked against it
 uint8 BACKEND_LOCALISING=2
+# a known map was loaded: the pose is searched for on it (frames not fused)
+uint8 BACKEND_RELOCALISING=3
 
 # stamp: node clock at publication; frame "map"
 std_msgs/Header header
