@@ -514,6 +514,14 @@ int main(int argc, char **argv) {
     cs_health_init(&ctx.health, &hc);
     cs_replay_sink_t sink = {on_can, on_frame, &ctx};
     cs_replay_run(&replay, &sink);
+    /* The input is over: a back-end solve still in its slices ends and is adopted, so the final map is the
+     * one the next frames would have had (events.csv gets its adoption at the last frame's stamp). */
+    if (cs_slam_finish(&g_slam) == CS_OK && ctx.have_last_frame) {
+        cs_outputs_backend(&out, &g_slam, ctx.last_frame_stamp_us);
+        if (ctx.ckpt != NULL) {
+            (void)cs_checkpoint_frame(ctx.ckpt, &g_slam, ctx.last_frame_stamp_us); /* its adoption's checkpoint */
+        }
+    }
     if (ctx.ckpt != NULL) {
         cs_checkpoint_close(ctx.ckpt); /* what waits is written before the run ends */
     }

@@ -104,6 +104,10 @@ static void backend_events(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t 
     o->last_backend = b;
 }
 
+void cs_outputs_backend(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp_us) {
+    backend_events(o, slam, stamp_us);
+}
+
 void cs_outputs_faults(cs_outputs_t *o, cs_time_us_t t_us, uint32_t faults) {
     if (o->faults == NULL || (o->have_faults && faults == o->last_faults)) {
         return;

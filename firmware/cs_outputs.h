@@ -48,6 +48,8 @@ bool cs_outputs_open(cs_outputs_t *o, const char *out_dir, double timeline_perio
  * name at the first frame and at every change, `closure` when one is accepted, `adoption` when a
  * corrected map is adopted, `solve_abandoned` when a solve fails. */
 void cs_outputs_frame(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp_us);
+/* events.csv only: the back-end's closure/adoption/mode changes since the last frame (after cs_slam_finish). */
+void cs_outputs_backend(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp_us);
 /* A faults.csv row (t, the word in hex, the names of its bits) when the word differs from the last row. */
 void cs_outputs_faults(cs_outputs_t *o, cs_time_us_t t_us, uint32_t faults);
 /* Writes OUT_DIR/map.csv and OUT_DIR/stats.json and closes everything. */

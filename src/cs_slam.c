@@ -362,6 +362,17 @@ cs_status_t cs_slam_calibration(const cs_slam_t *slam, cs_calibration_t *out) {
     return CS_OK;
 }
 
+cs_status_t cs_slam_finish(cs_slam_t *slam) {
+    if (slam == NULL) {
+        return CS_E_ARG;
+    }
+    if (!ready(slam)) {
+        return CS_E_STATE;
+    }
+    cs_be_finish(slam, slam->sync.last_frame_us);
+    return CS_OK;
+}
+
 cs_status_t cs_slam_backend_status(const cs_slam_t *slam, cs_backend_status_t *out) {
     if (slam == NULL || out == NULL) {
         return CS_E_ARG;

@@ -260,6 +260,8 @@ static void bad_arguments(void) {
     CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_FASTSLAM2, &p, start, 1), CS_E_PARAM);
     cs_odom_sample_t o = {0};
     CS_CHECK_EQ_INT(cs_slam_add_odometry(&g_slam, &o), CS_E_STATE); /* failed init leaves it unusable */
+    CS_CHECK_EQ_INT(cs_slam_finish(&g_slam), CS_E_STATE);
+    CS_CHECK_EQ_INT(cs_slam_finish(NULL), CS_E_ARG);
     cs_params_default(&p);
     start.x_m = NAN;
     CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_FASTSLAM2, &p, start, 1), CS_E_ARG);

@@ -426,14 +426,17 @@ def _in_radius_frac(rp: Replay) -> float:
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_a_smaller_solver_budget_still_closes_and_maps(runs: dict[str, Path], build_dir: Path,
                                                        algorithm: str) -> None:
-    """be_work_per_frame 4x smaller: the solve takes more frames, so the adoption comes later and the
-    record the re-solves see differs (recording goes on while a solve runs). The closure is the same
+    """be_work_per_frame 4x smaller: the solve takes more frames, so the adoption comes later (re-solves are
+    off in both runs: the later adoption would leave the slow run no room for one). The closure is the same
     (it is found before the first slice), the solve still finishes, and the map is as good: in radius
     within 5 percentage points of the default's. (Bit-identical replays at one budget are the test above.)"""
     run = runs[DET_RUN.name]
     work = default_param("backend", "be_work_per_frame")
-    slow = {"backend": {"be_work_per_frame": f"{work / 4.0:g}"}}
-    a = replay(build_dir, run, f"{algorithm}_budget", algorithm, DET_RUN.run_seed, {})
+    # No re-solves in either: a later adoption would leave the slow run no room for the re-solve the default
+    # run gets (and finishes at the end of the input), which is not the budget's effect on the solve.
+    once = {"be_resolve_travel_m": "100000"}
+    slow = {"backend": {"be_work_per_frame": f"{work / 4.0:g}", **once}}
+    a = replay(build_dir, run, f"{algorithm}_budget", algorithm, DET_RUN.run_seed, {"backend": once})
     b = replay(build_dir, run, f"{algorithm}_budget4", algorithm, DET_RUN.run_seed, slow)
     fa, fb = _in_radius_frac(a), _in_radius_frac(b)
     keys = ("closures_accepted", "closure_stamp_us", "closure_shift_m", "closure_matches", "adoptions",

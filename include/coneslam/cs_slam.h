@@ -65,6 +65,12 @@ double cs_slam_neff(const cs_slam_t *slam);
  * understeer gradient) with 1-sigma uncertainties. */
 CS_NODISCARD cs_status_t cs_slam_calibration(const cs_slam_t *slam, cs_calibration_t *out);
 
+/* The input is over (the end of a replay, a car that stopped): a back-end solve still running in its
+ * per-frame slices runs to its end now and its map is adopted, as the next frames would have done. Not for
+ * the real-time loop: it takes up to the whole solve's time at once (bounded by be_max_iterations per round
+ * and the merge rounds). Returns CS_E_ARG (NULL), CS_E_STATE (not initialised). */
+CS_NODISCARD cs_status_t cs_slam_finish(cs_slam_t *slam);
+
 /* The lap-closure back-end's mode, closure and last solve (see docs/backend.md). */
 CS_NODISCARD cs_status_t cs_slam_backend_status(const cs_slam_t *slam, cs_backend_status_t *out);
 

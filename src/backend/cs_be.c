@@ -265,6 +265,23 @@ static void start_resolve(cs_slam_t *slam) {
     be->phase = CS_BE_PREPARE;
 }
 
+/* Slices of the per-frame size a finish may take: a 1000-cone lap's solve takes ~600, a re-solve fewer. */
+#define FINISH_MAX_SLICES 100000u
+
+void cs_be_finish(cs_slam_t *slam, cs_time_us_t stamp_us) {
+    cs_be_t *be = &slam->be;
+    if (!slam->params.be_enabled) {
+        return;
+    }
+    for (uint32_t n = 0; n < FINISH_MAX_SLICES && be->phase != CS_BE_IDLE && be->phase != CS_BE_DONE; n++) {
+        (void)cs_be_solve_slice(slam);
+    }
+    if (be->phase == CS_BE_DONE) {
+        adopt(slam, stamp_us);
+    }
+    be->status.solving = be->phase != CS_BE_IDLE;
+}
+
 void cs_be_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *motion, const cs_obs_t *obs,
                  uint32_t n_obs) {
     cs_be_t *be = &slam->be;

@@ -16,6 +16,8 @@
 void cs_be_init(cs_slam_t *slam, cs_pose_t start);
 /* After the filter's update of a frame: record, search for a closure, run a solver slice, adopt. */
 void cs_be_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *motion, const cs_obs_t *obs, uint32_t n_obs);
+/* End of input: a pending solve runs to its end and is adopted at stamp_us (see cs_slam_finish). */
+void cs_be_finish(cs_slam_t *slam, cs_time_us_t stamp_us);
 
 /* ---- cs_be_record.c ------------------------------------------------------------------------- */
 /* Adds a keyframe at the filter's map pose if the car moved far enough; true if one was added. */
