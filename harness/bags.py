@@ -1354,6 +1354,12 @@ def _map_updates(prev: dict[int, Landmark], cur: dict[int, Landmark], tag_code: 
     return rows
 
 
+def backend_modes(status_type: Any) -> dict[str, int]:
+    """stats.json's back-end mode names ("MAPPING", ...) to Status' BACKEND_* values, read off the message
+    type's constants (so a mode the IDL gains is exported, never folded into 0)."""
+    return {n[len("BACKEND_"):]: int(getattr(status_type, n)) for n in dir(status_type) if n.startswith("BACKEND_")}
+
+
 def _status_values(stats: dict[str, Any], mode_replay: int, backend_modes: dict[str, int]) -> dict[str, Any]:
     """coneslam_msgs/Status fields from the replay's stats.json (what the live node would have published
     last); fields a replay does not measure (loop slips, N_eff) stay 0. backend_modes: the back-end's mode
@@ -1428,8 +1434,7 @@ def _output_streams(node_out: Path, msgs: _Msgs, notes: list[str],
         if not isinstance(stats, dict):
             raise BagError(f"{stats_path}: expected a JSON object")
         st = msgs.t["coneslam_msgs/msg/Status"]
-        values = _status_values(stats, st.MODE_REPLAY, {"MAPPING": st.BACKEND_MAPPING, "CLOSING": st.BACKEND_CLOSING,
-                                                        "LOCALISING": st.BACKEND_LOCALISING})
+        values = _status_values(stats, st.MODE_REPLAY, backend_modes(st))
         streams.append(_sorted_stream("status", 9, [(t_final, (t_final, values))]))
     else:
         notes.append(f"{stats_path} missing: no /slam/status")

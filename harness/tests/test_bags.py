@@ -481,10 +481,21 @@ def test_exported_node_outputs(round_trip: dict[str, Path], store: Any) -> None:
     assert status.cones_in_map == stats["map_landmarks"] == len(final)
     assert status.cones_frames_accepted == stats["counters"]["frames_accepted"] and status.mode == 3
     be = stats["backend"]
-    assert status.backend_mode == {"MAPPING": 0, "CLOSING": 1, "LOCALISING": 2}[be["mode"]]
+    assert status.backend_mode == {"MAPPING": 0, "CLOSING": 1, "LOCALISING": 2, "RELOCALISING": 3}[be["mode"]]
     assert (status.closures_accepted, status.closures_rejected, status.adoptions, status.closure_stamp_us,
             status.closure_shift_m) == (be["closures_accepted"], be["closures_rejected"], be["adoptions"],
                                         be["closure_stamp_us"], be["closure_shift_m"])
+
+
+def test_status_export_names_every_backend_mode(store: Any) -> None:
+    """A known-map run that never found its pose ends RELOCALISING: the exported status says so (a fixed
+    name table used to fold it into 0, MAPPING). Every mode the core names maps to its BACKEND_* value."""
+    from harness.bags import _status_values, backend_modes
+    st = store.types["coneslam_msgs/msg/Status"]
+    modes = backend_modes(st)
+    assert modes == {"MAPPING": 0, "CLOSING": 1, "LOCALISING": 2, "RELOCALISING": 3}
+    for name, value in modes.items():
+        assert _status_values({"backend": {"mode": name}}, st.MODE_REPLAY, modes)["backend_mode"] == value
 
 
 def test_default_topic_map_reads_what_export_writes() -> None:
