@@ -101,5 +101,14 @@ endif()
 if(TARGET coneslam_fw)
   cs_add_test(test_mapfile)
   target_link_libraries(test_mapfile PRIVATE coneslam_fw)
+  target_compile_options(test_mapfile PRIVATE -Wno-unused-function) # one source, two case lists
   target_compile_definitions(test_mapfile PRIVATE CS_TRACKS_DIR="${PROJECT_SOURCE_DIR}/tracks")
+  # The checkpoint writer thread's case, on its own: threads spin without progress under qemu-user
+  # (docs/platform.md), so scripts/cross-build.sh leaves this one out of the aarch64 run, as test_dds.
+  add_executable(test_checkpoint test_mapfile.c)
+  target_include_directories(test_checkpoint PRIVATE ${PROJECT_SOURCE_DIR}/src ${CMAKE_CURRENT_SOURCE_DIR})
+  target_compile_options(test_checkpoint PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS} -Wno-unused-function)
+  target_link_libraries(test_checkpoint PRIVATE coneslam_core m coneslam_fw)
+  target_compile_definitions(test_checkpoint PRIVATE CS_TRACKS_DIR="${PROJECT_SOURCE_DIR}/tracks" CS_TEST_THREAD_ONLY=1)
+  add_test(NAME test_checkpoint COMMAND test_checkpoint)
 endif()

@@ -483,9 +483,13 @@ static void checkpoint_thread_writes_by_stamp(void) {
     CS_CHECK(!cs_checkpoint_open(&g_ckpt, "/proc/no/such", 1.0, err, sizeof err));
 }
 
+#ifdef CS_TEST_THREAD_ONLY
+/* test_checkpoint: the writer thread (threads spin under qemu-user, so the aarch64 run leaves it out). */
+CS_TEST_MAIN(CS_CASE(checkpoint_thread_writes_by_stamp))
+#else
 CS_TEST_MAIN(CS_CASE(crc_matches_zlib), CS_CASE(round_trip_is_exact), CS_CASE(invalid_values_are_not_written),
              CS_CASE(full_capacity_fits_the_bound), CS_CASE(every_truncation_is_refused),
              CS_CASE(bit_flips_are_refused_or_equal), CS_CASE(wrong_version_and_magic), CS_CASE(oversize_is_refused),
              CS_CASE(body_errors_behind_a_valid_checksum), CS_CASE(track_csv_is_a_start_map),
-             CS_CASE(atomic_write_and_set_aside), CS_CASE(thousand_cones_figures),
-             CS_CASE(checkpoint_thread_writes_by_stamp))
+             CS_CASE(atomic_write_and_set_aside), CS_CASE(thousand_cones_figures))
+#endif
