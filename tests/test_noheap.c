@@ -6,43 +6,8 @@
 
 #include "coneslam/cs_slam.h"
 #include "cs_scene.h"
+#include "cs_heapcount.h"
 #include "cs_test.h"
-
-extern void *__libc_malloc(size_t n);
-extern void *__libc_calloc(size_t n, size_t m);
-extern void *__libc_realloc(void *p, size_t n);
-extern void __libc_free(void *p);
-
-static volatile int g_counting;
-static volatile unsigned long g_calls;
-
-void *malloc(size_t n) {
-    if (g_counting) {
-        g_calls++;
-    }
-    return __libc_malloc(n);
-}
-
-void *calloc(size_t n, size_t m) {
-    if (g_counting) {
-        g_calls++;
-    }
-    return __libc_calloc(n, m);
-}
-
-void *realloc(void *p, size_t n) {
-    if (g_counting) {
-        g_calls++;
-    }
-    return __libc_realloc(p, n);
-}
-
-void free(void *p) {
-    if (g_counting && p != NULL) {
-        g_calls++;
-    }
-    __libc_free(p);
-}
 
 static cs_slam_t g_slam;
 static cs_scene_t g_scene;
