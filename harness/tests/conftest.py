@@ -43,3 +43,20 @@ def closed_lap_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from harness.suite import make_run
 
     return make_run(REPO_ROOT / "tracks" / "autocross.csv", 1, tmp_path_factory.mktemp("closed_lap") / "run", laps=2)
+
+
+# The studio's browser tests: Debian's chromium driven by Playwright (its own browser download cannot work
+# here). Missing, the tests fail rather than skip: scripts/setup.sh installs it.
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not CHROMIUM.exists():
+        pytest.fail(f"{CHROMIUM} is missing: install Debian's chromium and chromium-driver (scripts/setup.sh)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=["--no-sandbox"])
+        yield b
+        b.close()

@@ -19,7 +19,6 @@ import pytest
 from harness.studio.server import create_app, free_socket
 from harness.track import load_eufs_csv
 
-CHROMIUM = Path("/usr/bin/chromium")
 REPO_ROOT = Path(__file__).resolve().parents[2]
 FRAME_BUDGET_MS = 1000.0 / 60.0  # 60 fps
 
@@ -40,18 +39,6 @@ def studio(tmp_path_factory: pytest.TempPathFactory, build_dir: Path) -> Iterato
     yield f"http://127.0.0.1:{sock.getsockname()[1]}/", work
     server.should_exit = True
     thread.join(10)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not CHROMIUM.exists():
-        pytest.fail(f"{CHROMIUM} is missing: install Debian's chromium and chromium-driver (scripts/setup.sh)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=["--no-sandbox"])
-        yield b
-        b.close()
 
 
 @pytest.fixture()

@@ -29,7 +29,6 @@ from harness.studio.live import LiveFeed
 from harness.studio.server import create_app, free_socket
 from harness.tests.test_socketcan import vcan  # noqa: F401 - the vcan0 fixture
 
-CHROMIUM = Path("/usr/bin/chromium")
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 # The publisher: commands as JSON lines on stdin, one JSON reply line each on stdout.
@@ -166,18 +165,6 @@ class Studio:
     def stop(self) -> None:
         self.server.should_exit = True
         self.thread.join(10)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not CHROMIUM.exists():
-        pytest.fail(f"{CHROMIUM} is missing: install Debian's chromium and chromium-driver (scripts/setup.sh)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=["--no-sandbox"])
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")
