@@ -45,6 +45,20 @@ bool cs_tag_compatible(cs_tag_t obs_tag, cs_tag_t lm_tag) {
     return obs_tag == CS_TAG_UNKNOWN || lm_tag == CS_TAG_UNKNOWN || obs_tag == lm_tag;
 }
 
+uint32_t cs_claim_unique(uint32_t *pair, const double *d2, uint32_t i, uint32_t n) {
+    for (uint32_t k = 0; k < i && pair[i] != CS_SLOT_NONE; k++) {
+        if (pair[k] == pair[i]) {
+            if (d2[k] <= d2[i]) {
+                pair[i] = CS_SLOT_NONE;
+            } else {
+                pair[k] = CS_SLOT_NONE;
+                n--;
+            }
+        }
+    }
+    return pair[i] != CS_SLOT_NONE ? n + 1u : n;
+}
+
 cs_tag_t cs_lm_tag(const cs_lm_t *lm) {
     uint8_t best = 0;
     cs_tag_t tag = CS_TAG_UNKNOWN;

@@ -14,6 +14,12 @@
 uint32_t cs_obs_prepare(const cs_params_t *p, const cs_frame_t *frame, cs_obs_t *out, cs_counters_t *counters);
 
 bool cs_tag_compatible(cs_tag_t obs_tag, cs_tag_t lm_tag);
+
+/* One-to-one nearest matching, one claim at a time: entry i has just claimed target pair[i] at distance
+ * d2[i] (CS_SLOT_NONE: no claim). An earlier entry holding the same target keeps it when at least as
+ * close (i's claim is dropped), else loses it. n counts the entries before i that hold a target; returns
+ * the count including i. */
+uint32_t cs_claim_unique(uint32_t *pair, const double *d2, uint32_t i, uint32_t n);
 cs_tag_t cs_lm_tag(const cs_lm_t *lm);
 
 /* Predicted range/bearing of landmark (mx, my) from pose, and the Jacobians w.r.t. the pose (2x3)

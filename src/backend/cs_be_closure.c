@@ -9,6 +9,7 @@
 #include <math.h>
 #include <string.h>
 
+#include "cs_assoc.h"
 #include "cs_be.h"
 #include "cs_math.h"
 
@@ -157,20 +158,7 @@ static uint32_t match(const cs_params_t *p, const cs_pose_t *pivot, const hypoth
                 pair_of_local[i] = j;
             }
         }
-        /* One stored cone, one local cone: the closer claim wins. */
-        for (uint32_t k = 0; k < i && pair_of_local[i] != UINT32_MAX; k++) {
-            if (pair_of_local[k] == pair_of_local[i]) {
-                if (d2_of_local[k] <= d2_of_local[i]) {
-                    pair_of_local[i] = UINT32_MAX;
-                } else {
-                    pair_of_local[k] = UINT32_MAX;
-                    n--;
-                }
-            }
-        }
-        if (pair_of_local[i] != UINT32_MAX) {
-            n++;
-        }
+        n = cs_claim_unique(pair_of_local, d2_of_local, i, n); /* one stored cone, one local cone */
     }
     return n;
 }

@@ -712,19 +712,7 @@ static uint32_t match(const cs_slam_t *slam, const cs_reloc_hyp_t *h, uint32_t *
                 pair[i] = k;
             }
         }
-        for (uint32_t j = 0; j < i && pair[i] != CS_SLOT_NONE; j++) {
-            if (pair[j] == pair[i]) {
-                if (d2_of[j] <= d2_of[i]) {
-                    pair[i] = CS_SLOT_NONE;
-                } else {
-                    pair[j] = CS_SLOT_NONE;
-                    n--;
-                }
-            }
-        }
-        if (pair[i] != CS_SLOT_NONE) {
-            n++;
-        }
+        n = cs_claim_unique(pair, d2_of, i, n); /* one known cone, one local cone */
     }
     *conflicts = 0;
     for (uint32_t i = 0; i < r->s_n; i++) {
