@@ -275,6 +275,15 @@ typedef struct {
     cs_mapfile_error_t *err;
 } rd_t;
 
+/* A reader at the start of buf, with err cleared (a parser's first step). */
+static void rd_open(rd_t *r, const char *buf, size_t len, cs_mapfile_error_t *err) {
+    memset(r, 0, sizeof *r);
+    r->buf = buf, r->len = len, r->err = err;
+    if (err != NULL) {
+        err->status = CS_MAPFILE_OK, err->line = 0, err->msg[0] = '\0';
+    }
+}
+
 static cs_mapfile_status_t fail(rd_t *r, cs_mapfile_status_t st, const char *fmt, ...)
     __attribute__((format(printf, 3, 4)));
 static cs_mapfile_status_t fail(rd_t *r, cs_mapfile_status_t st, const char *fmt, ...) {
@@ -674,12 +683,8 @@ static bool ids_unique(const cs_mapfile_t *m, uint32_t *dup) {
 cs_mapfile_status_t cs_mapfile_parse(const char *buf, size_t len, bool verify_crc, cs_mapfile_t *out,
                                      cs_mapfile_error_t *err) {
     rd_t rd;
-    memset(&rd, 0, sizeof rd);
     rd_t *r = &rd;
-    r->buf = buf, r->len = len, r->err = err;
-    if (err != NULL) {
-        err->status = CS_MAPFILE_OK, err->line = 0, err->msg[0] = '\0';
-    }
+    rd_open(r, buf, len, err);
     if (buf == NULL || out == NULL) {
         return fail(r, CS_MAPFILE_E_ARG, "null argument");
     }
@@ -744,12 +749,8 @@ cs_mapfile_status_t cs_mapfile_parse(const char *buf, size_t len, bool verify_cr
 cs_mapfile_status_t cs_mapfile_parse_track_csv(const char *buf, size_t len, double var_floor_m2, cs_mapfile_t *out,
                                                cs_mapfile_error_t *err) {
     rd_t rd;
-    memset(&rd, 0, sizeof rd);
     rd_t *r = &rd;
-    r->buf = buf, r->len = len, r->err = err;
-    if (err != NULL) {
-        err->status = CS_MAPFILE_OK, err->line = 0, err->msg[0] = '\0';
-    }
+    rd_open(r, buf, len, err);
     if (buf == NULL || out == NULL || !var_ok(var_floor_m2)) {
         return fail(r, CS_MAPFILE_E_ARG, "null argument or bad variance floor");
     }
