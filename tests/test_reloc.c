@@ -911,6 +911,33 @@ static void keep_mapping_maps_beyond(void) {
            half, count, n, rmse(&d));
 }
 
+/* What a sweep of starts found: every start run, those found, those found wrong (> 0.3 m off), and the
+ * worst and mean figures over the found ones. */
+typedef struct {
+    uint32_t runs, found, wrong;
+    double worst_err_m, sum_travel_m, worst_travel_m, worst_final_m;
+} sweep_t;
+
+static void sweep_add(sweep_t *t, const drive_t *d, const cs_backend_status_t *b) {
+    t->runs++;
+    if (!b->reloc_found) {
+        return;
+    }
+    t->found++;
+    t->wrong += d->err_at_find_m > 0.3 ? 1u : 0u;
+    t->worst_err_m = d->err_at_find_m > t->worst_err_m ? d->err_at_find_m : t->worst_err_m;
+    t->worst_final_m = d->final_err_m > t->worst_final_m ? d->final_err_m : t->worst_final_m;
+    t->sum_travel_m += b->reloc_travel_m;
+    t->worst_travel_m = b->reloc_travel_m > t->worst_travel_m ? b->reloc_travel_m : t->worst_travel_m;
+}
+
+/* Every start found, none wrong, each within 0.3 m at the end. */
+static void sweep_check(const sweep_t *t) {
+    CS_CHECK_EQ_INT(t->wrong, 0);
+    CS_CHECK_EQ_INT(t->found, t->runs);
+    CS_CHECK(t->worst_final_m <= 0.3);
+}
+
 /* The loop searched globally from a start every 10 m around it, at two detection noises, both filters
  * at the coarser step: found every time, never wrong. */
 static void global_search_sweep(void) {
@@ -921,8 +948,7 @@ static void global_search_sweep(void) {
             cs_algorithm_t algo = a == 0 ? CS_ALGO_FASTSLAM2 : CS_ALGO_EKF;
             g_sigma_range_m = noise[nz][0];
             g_sigma_bearing_rad = noise[nz][1];
-            uint32_t runs = 0, found = 0, wrong = 0;
-            double worst_err = 0.0, sum_travel = 0.0, worst_travel = 0.0, worst_final = 0.0;
+            sweep_t t = {0};
             double step = algo == CS_ALGO_EKF ? 10.0 : 20.0;
             for (double s0 = 0.0; s0 < g_track.total_m; s0 += step) {
                 cs_params_t p;
@@ -938,24 +964,14 @@ static void global_search_sweep(void) {
                 drive(&g_track, &g_slam, s0, 120.0, 5.0, 40 + (uint64_t)s0, false, &d);
                 cs_backend_status_t b;
                 CS_CHECK_EQ_INT(cs_slam_backend_status(&g_slam, &b), CS_OK);
-                runs++;
-                if (b.reloc_found) {
-                    found++;
-                    wrong += d.err_at_find_m > 0.3 ? 1u : 0u;
-                    worst_err = d.err_at_find_m > worst_err ? d.err_at_find_m : worst_err;
-                    worst_final = d.final_err_m > worst_final ? d.final_err_m : worst_final;
-                    sum_travel += b.reloc_travel_m;
-                    worst_travel = b.reloc_travel_m > worst_travel ? b.reloc_travel_m : worst_travel;
-                }
+                sweep_add(&t, &d, &b);
             }
-            CS_CHECK_EQ_INT(wrong, 0);
-            CS_CHECK_EQ_INT(found, runs);
-            CS_CHECK(worst_final <= 0.3);
+            sweep_check(&t);
             printf("  loop %s sweep, noise %.2f m / %.2f rad: found %u of %u starts (every %.0f m), wrong %u, "
                    "worst error at the find %.3f m, driving to the find mean %.1f m / worst %.1f m, worst final "
                    "error %.3f m\n",
-                   algo_name(algo), noise[nz][0], noise[nz][1], found, runs, step, wrong, worst_err,
-                   found ? sum_travel / found : 0.0, worst_travel, worst_final);
+                   algo_name(algo), noise[nz][0], noise[nz][1], t.found, t.runs, step, t.wrong, t.worst_err_m,
+                   t.found ? t.sum_travel_m / t.found : 0.0, t.worst_travel_m, t.worst_final_m);
         }
     }
     g_sigma_range_m = 0.05;
@@ -974,8 +990,7 @@ static void camera_noise_hint_found(void) {
     g_p_miss = 0.1;
     for (int a = 0; a < 2; a++) {
         cs_algorithm_t algo = a == 0 ? CS_ALGO_FASTSLAM2 : CS_ALGO_EKF;
-        uint32_t runs = 0, found = 0, wrong = 0;
-        double worst_err = 0.0, sum_travel = 0.0, worst_travel = 0.0, worst_final = 0.0;
+        sweep_t t = {0};
         for (double s0 = 0.0; s0 < g_track.total_m; s0 += 20.0) {
             cs_params_t p;
             params_for(&p);
@@ -991,24 +1006,14 @@ static void camera_noise_hint_found(void) {
             drive(&g_track, &g_slam, s0, 100.0, 10.0, 70 + (uint64_t)s0, false, &d);
             cs_backend_status_t b;
             CS_CHECK_EQ_INT(cs_slam_backend_status(&g_slam, &b), CS_OK);
-            runs++;
-            if (b.reloc_found) {
-                found++;
-                wrong += d.err_at_find_m > 0.3 ? 1u : 0u;
-                worst_err = d.err_at_find_m > worst_err ? d.err_at_find_m : worst_err;
-                worst_final = d.final_err_m > worst_final ? d.final_err_m : worst_final;
-                sum_travel += b.reloc_travel_m;
-                worst_travel = b.reloc_travel_m > worst_travel ? b.reloc_travel_m : worst_travel;
-            }
+            sweep_add(&t, &d, &b);
         }
-        CS_CHECK_EQ_INT(wrong, 0);
-        CS_CHECK_EQ_INT(found, runs);
-        CS_CHECK(worst_final <= 0.3);
+        sweep_check(&t);
         printf("  loop %s, camera noise 0.1 m / 0.1 rad, 10 %% missed, 0.2 false a frame, 10 m/s, hint 1.2 m / 0.12 "
                "rad off: found %u of %u starts, wrong %u, worst error at the find %.3f m, driving to the find mean "
                "%.1f m / worst %.1f m, worst final error %.3f m\n",
-               algo_name(algo), found, runs, wrong, worst_err, found ? sum_travel / found : 0.0, worst_travel,
-               worst_final);
+               algo_name(algo), t.found, t.runs, t.wrong, t.worst_err_m, t.found ? t.sum_travel_m / t.found : 0.0,
+               t.worst_travel_m, t.worst_final_m);
     }
     g_sigma_range_m = 0.05;
     g_sigma_bearing_rad = 0.01;
