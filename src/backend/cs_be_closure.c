@@ -267,46 +267,41 @@ static uint32_t refine(cs_be_t *be, const cs_params_t *p, const cs_pose_t *pivot
     return nh;
 }
 
-/* Whether local cone c is itself one of the stored cones: the filter tracked it from the stored map
- * into the local one (it associated the returning car's detections with the cone it mapped then). */
-static bool is_stored(const cone_t *c, const cone_t *sto, uint32_t ns) {
-    for (uint32_t j = 0; j < ns; j++) {
-        if (sto[j].lm == c->lm) {
-            return true;
+/* Which local cones are themselves stored cones: the filter tracked them from the stored map into the
+ * local one (it associated the returning car's detections with the cones it mapped then). Returns how
+ * many. */
+static uint32_t mark_tracked(const cone_t *loc, uint32_t nl, const cone_t *sto, uint32_t ns, bool *tracked) {
+    uint32_t n = 0;
+    for (uint32_t i = 0; i < nl; i++) {
+        tracked[i] = false;
+        for (uint32_t j = 0; j < ns && !tracked[i]; j++) {
+            tracked[i] = sto[j].lm == loc[i].lm;
         }
+        n += tracked[i];
     }
-    return false;
+    return n;
 }
 
 /* The front end closed the loop itself: closure_min_matches or more stored cones are in the local map
  * (association by tracking, which no cone spacing's shift along a straight imitates). Accepted as a
  * closure with no correction, the tracked cones paired with themselves. */
-static bool accept_tracked(cs_slam_t *slam, const cone_t *loc, uint32_t nl, const cone_t *sto, uint32_t ns,
+static void accept_tracked(cs_slam_t *slam, const cone_t *loc, uint32_t nl, const bool *tracked, uint32_t n,
                            uint32_t last) {
     cs_be_t *be = &slam->be;
-    uint32_t n = 0;
-    for (uint32_t i = 0; i < nl; i++) {
-        n += is_stored(&loc[i], sto, ns);
-    }
-    if (n < slam->params.closure_min_matches) {
-        return false;
-    }
     for (uint32_t i = 0; i < CS_BE_CLOSE_LOCAL; i++) {
-        bool t = i < nl && is_stored(&loc[i], sto, ns);
-        be->pair_local[i] = be->pair_stored[i] = t ? loc[i].lm : CS_SLOT_NONE;
+        be->pair_local[i] = be->pair_stored[i] = i < nl && tracked[i] ? loc[i].lm : CS_SLOT_NONE;
     }
     be->status.closures_accepted++;
     be->status.closure_matches = n;
     be->status.closure_rot_rad = be->status.closure_shift_m = be->status.closure_rms_m = 0.0;
     be->status.closure_stamp_us = be->kf[last].stamp_us;
-    return true;
 }
 
 /* The local map without the tracked cones: the search matches what the filter founded anew. */
-static uint32_t drop_tracked(cone_t *loc, uint32_t nl, const cone_t *sto, uint32_t ns) {
+static uint32_t drop_tracked(cone_t *loc, uint32_t nl, const bool *tracked) {
     uint32_t n = 0;
     for (uint32_t i = 0; i < nl; i++) {
-        if (!is_stored(&loc[i], sto, ns)) {
+        if (!tracked[i]) {
             loc[n++] = loc[i];
         }
     }
@@ -328,11 +323,14 @@ bool cs_be_closure_search(cs_slam_t *slam, double *rot_rad, double *tx_m, double
     cone_t loc[CS_BE_CLOSE_LOCAL], sto[CS_BE_CLOSE_STORED];
     const cs_pose_t *pivot = &be->kf[last].fe_pose;
     uint32_t nl = gather_local(slam, k0, loc), ns = gather_stored(slam, pivot, travel, sto);
-    if (accept_tracked(slam, loc, nl, sto, ns, last)) {
+    bool tracked[CS_BE_CLOSE_LOCAL];
+    uint32_t n_tracked = mark_tracked(loc, nl, sto, ns, tracked);
+    if (n_tracked >= p->closure_min_matches) {
+        accept_tracked(slam, loc, nl, tracked, n_tracked, last);
         *rot_rad = *tx_m = *ty_m = 0.0;
         return true;
     }
-    nl = drop_tracked(loc, nl, sto, ns);
+    nl = drop_tracked(loc, nl, tracked);
     if (nl < p->closure_min_matches || ns < p->closure_min_matches) {
         return false;
     }
