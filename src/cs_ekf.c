@@ -118,6 +118,9 @@ static uint32_t next_mark(cs_ekf_t *e) {
         for (uint32_t i = 0; i < CS_EKF_MAX_SLOTS; i++) {
             e->hit_mark[i] = 0;
         }
+        for (uint32_t j = 0; j < CS_EKF_MAX_TENTATIVE; j++) {
+            e->tent_hit[j] = 0;
+        }
         e->mark_counter = 1;
     }
     return e->mark_counter;
@@ -413,6 +416,26 @@ static void tentative_found(cs_slam_t *slam, const cs_obs_t *o, double mx, doubl
     slam->counters.landmarks_created++;
 }
 
+/* Room in the tentative buffer for n_new detections: the tentatives seen longest ago give way. A
+ * tentative is removed by misses only while in view, so one the car drove past would stay for good:
+ * on a long lap the buffer filled with them and new cones went unmapped. */
+static void tentative_make_room(cs_slam_t *slam, uint32_t n_new, uint32_t mark) {
+    cs_ekf_t *e = &slam->u.ekf;
+    while (CS_EKF_MAX_TENTATIVE - e->n_tent < n_new) {
+        uint32_t oldest = CS_SLOT_NONE;
+        for (uint32_t j = 0; j < e->n_tent; j++) {
+            if (e->tent_hit[j] != mark && (oldest == CS_SLOT_NONE || e->tent_hit[j] < e->tent_hit[oldest])) {
+                oldest = j;
+            }
+        }
+        if (oldest == CS_SLOT_NONE) {
+            return; /* all seen in this frame: the founding overflows, counted there */
+        }
+        tentative_remove(e, oldest);
+        slam->counters.landmarks_removed++;
+    }
+}
+
 /* Detections no mapped landmark explains: each updates its nearest tentative landmark (one to one,
  * best first), founds a new one when far from all, or is ignored in between. */
 static void tentative_observe(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_obs, uint32_t mark) {
@@ -445,7 +468,7 @@ static void tentative_observe(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_o
         }
         order[i] = k;
     }
-    uint32_t n_old = e->n_tent;
+    uint32_t n_old = e->n_tent, found[CS_MAX_CONES_PER_FRAME], n_found = 0;
     uint32_t hit_by[CS_EKF_MAX_TENTATIVE];
     for (uint32_t j = 0; j < n_old; j++) {
         hit_by[j] = CS_SLOT_NONE;
@@ -461,8 +484,10 @@ static void tentative_observe(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_o
             e->tent_hit[j] = mark;
             hit_by[j] = k;
             slam->counters.associations++;
-        } else if (best_d2[k] >= p->new_landmark_chi2) {
+        } else if (best_d2[k] >= p->new_landmark_chi2 && (e->n_tent < CS_EKF_MAX_TENTATIVE || p->lm_confirm_obs <= 1)) {
             tentative_found(slam, &obs[k], mx[k], my[k], cov[k], mark);
+        } else if (best_d2[k] >= p->new_landmark_chi2) {
+            found[n_found++] = k; /* founded once the buffer has room */
         } else {
             slam->counters.ambiguous_ignored++;
         }
@@ -473,6 +498,11 @@ static void tentative_observe(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_o
         if (hit_by[j] != CS_SLOT_NONE && e->tent[j].n_obs >= p->lm_confirm_obs) {
             tentative_promote(slam, j, &obs[hit_by[j]], mark);
         }
+    }
+    tentative_make_room(slam, n_found, mark);
+    for (uint32_t i = 0; i < n_found; i++) {
+        uint32_t k = found[i];
+        tentative_found(slam, &obs[k], mx[k], my[k], cov[k], mark);
     }
 }
 

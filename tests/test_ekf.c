@@ -212,6 +212,52 @@ static void thousand_cones_map_without_overflow(void) {
     CS_CHECK(n >= g_scene.n_cones - 5 && n <= g_scene.n_cones + 5);
 }
 
+/* A straight road of cones, and each frame one detection seen once only, at the edge of the field of
+ * view, which the next frame no longer covers (a false positive, or a cone glimpsed once). Its
+ * tentative landmark is never missed in view, so it used to stay: after 64 of them the buffer was full
+ * and every later cone went unmapped (counted as capacity overflow). The oldest now give way. */
+static void passed_by_tentatives_do_not_block_new_cones(void) {
+    cs_params_t p;
+    cs_params_default(&p);
+    p.be_enabled = 0;
+    CS_REQUIRE(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, (cs_pose_t){0.0, 0.0, 0.0}, 3) == CS_OK);
+    const double speed = 10.0, edge = 0.5 * p.obs_fov_rad - 0.02, end_m = 300.0;
+    static cs_cone_obs_t cones[CS_MAX_CONES_PER_FRAME];
+    for (uint32_t i = 0; i <= (uint32_t)(end_m / speed * 100.0); i++) {
+        double t = (double)i / 100.0, x = speed * t;
+        cs_odom_sample_t o = {.stamp_us = 1000000 + (cs_time_us_t)i * 10000, .steer_rad = 0.0};
+        o.wheel_fl_radps = o.wheel_fr_radps = o.wheel_rl_radps = o.wheel_rr_radps = speed / p.wheel_radius_m;
+        CS_IGNORE(cs_slam_add_odometry(&g_slam, &o));
+        if (i % 10 != 0) {
+            continue;
+        }
+        uint32_t n = 0, frame = i / 10;
+        for (double cx = 5.0 * ceil((x + 2.0) / 5.0); cx < x + 15.0 && n + 1 < CS_MAX_CONES_PER_FRAME; cx += 5.0) {
+            cones[n++] = (cs_cone_obs_t){cx - x, 1.6, CS_TAG_BLUE};
+            cones[n++] = (cs_cone_obs_t){cx - x, -1.6, CS_TAG_YELLOW};
+        }
+        double side = frame % 2 ? 1.0 : -1.0;
+        cones[n++] = (cs_cone_obs_t){6.0 * cos(edge), side * 6.0 * sin(edge), CS_TAG_UNKNOWN};
+        cs_frame_t f = {o.stamp_us, n, cones};
+        CS_IGNORE(cs_slam_add_frame(&g_slam, &f));
+    }
+    uint32_t road = 0, mapped = 0;
+    cs_map_iter_t it = {0};
+    cs_landmark_t lm;
+    while (cs_slam_map_next(&g_slam, &it, &lm)) {
+        road += lm.confirmed && fabs(fabs(lm.y_m) - 1.6) < 0.3;
+    }
+    for (double cx = 5.0; cx < end_m - 10.0; cx += 5.0) {
+        mapped += 2; /* each seen from 15 m out to 2 m: confirmed well before the end */
+    }
+    const cs_counters_t *c = cs_slam_counters(&g_slam);
+    printf("  road cones mapped %u (%u passed); overflow %llu, removed %llu\n", road, mapped,
+           (unsigned long long)c->landmark_capacity_overflow, (unsigned long long)c->landmarks_removed);
+    CS_CHECK_EQ_INT(c->landmark_capacity_overflow, 0);
+    CS_CHECK(road >= mapped);
+    CS_CHECK(road <= mapped + 12u); /* and no duplicates: the rest are the last 25 m's cones */
+}
+
 /* ---- adoption ------------------------------------------------------------------------------------ */
 
 static cs_map_lm_t g_lms[CS_MAX_LANDMARKS + 4];
@@ -425,4 +471,5 @@ static void time_per_frame_600_cones(void) {
 
 CS_TEST_MAIN(CS_CASE(joseph_keeps_p_psd), CS_CASE(forced_numeric_failure_is_counted),
              CS_CASE(thousand_cones_map_without_overflow), CS_CASE(adopt_keeps_and_renews_ids),
-             CS_CASE(adopt_fixed_map_localises), CS_CASE(adopt_then_keep_mapping), CS_CASE(time_per_frame_600_cones))
+             CS_CASE(adopt_fixed_map_localises), CS_CASE(adopt_then_keep_mapping),
+             CS_CASE(passed_by_tentatives_do_not_block_new_cones), CS_CASE(time_per_frame_600_cones))
