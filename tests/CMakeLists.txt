@@ -24,6 +24,7 @@ cs_add_test(test_assoc)
 cs_add_test(test_resample)
 cs_add_test(test_slam)
 cs_add_test(test_backend)
+target_link_libraries(test_backend PRIVATE cs_scene)
 target_link_libraries(test_slam PRIVATE cs_scene)
 # EKF SLAM: Joseph-form numerics, frozen landmarks beyond the joint state (1000 cones), map adoption.
 cs_add_test(test_ekf)

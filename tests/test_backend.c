@@ -2,12 +2,14 @@
  * Cholesky against a dense solve, and the smoother recovering a known lap (poses, cones and a
  * calibration error) from a drifted initial guess, in bounded slices, with the same bits whatever
  * the slice size. */
+#include <math.h>
 #include <stdlib.h>
 
 #include "backend/cs_be.h"
 #include "backend/cs_sky.h"
 #include "coneslam/cs_slam.h"
 #include "cs_math.h"
+#include "cs_scene.h"
 #include "cs_motion.h"
 #include "cs_test.h"
 
@@ -272,5 +274,70 @@ static void slices_give_the_same_bits(void) {
     }
 }
 
+/* An autocross ends standing a few metres past the line. The search runs every few keyframes, and a
+ * car at rest makes none, so the closure the run-out allows used to be missed: it is searched at once
+ * when the car has stood still for a second with keyframes unsearched, or at the end of input. */
+static cs_scene_t g_ring;
+
+static void drive_one_lap(double run_out_m) {
+    cs_scene_config_t cfg;
+    cs_scene_default_config(&cfg);
+    cfg.centre_radius_m = 25.0;
+    cfg.laps = 1.0 + run_out_m / (2.0 * CS_PI * cfg.centre_radius_m);
+    cs_scene_build(&g_ring, &cfg);
+    cs_params_t p;
+    cs_scene_params(&g_ring, &p);
+    CS_REQUIRE(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, g_ring.start, 3) == CS_OK);
+    (void)cs_scene_run(&g_ring, &g_slam, NULL, NULL, NULL, NULL, 0);
+}
+
+/* Stands still for seconds_s after the drive: zero wheel speeds, and the view from where the car stopped. */
+static void stand(double seconds_s) {
+    double t_end = g_ring.cfg.laps * 2.0 * CS_PI * g_ring.cfg.centre_radius_m / g_ring.cfg.speed_mps;
+    cs_pose_t at = cs_scene_truth(&g_ring, t_end);
+    static cs_cone_obs_t cones[CS_MAX_CONES_PER_FRAME];
+    uint32_t n = 0;
+    for (uint32_t k = 0; k < g_ring.n_cones && n < CS_MAX_CONES_PER_FRAME; k++) {
+        double dx = g_ring.x_m[k] - at.x_m, dy = g_ring.y_m[k] - at.y_m, c = cos(at.yaw_rad), s = sin(at.yaw_rad);
+        double vx = c * dx + s * dy, vy = -s * dx + c * dy;
+        if (hypot(vx, vy) < g_ring.cfg.max_range_m && hypot(vx, vy) > 1.0 && fabs(atan2(vy, vx)) < 0.5 * g_ring.cfg.fov_rad) {
+            cones[n++] = (cs_cone_obs_t){vx, vy, g_ring.tag[k]};
+        }
+    }
+    cs_time_us_t t0 = 1000000 + (cs_time_us_t)llround(t_end * 1e6);
+    for (uint32_t i = 1; i <= (uint32_t)(seconds_s * 100.0); i++) {
+        cs_odom_sample_t o = {.stamp_us = t0 + (cs_time_us_t)i * 10000};
+        CS_IGNORE(cs_slam_add_odometry(&g_slam, &o));
+        if (i % 10 == 0) {
+            cs_frame_t f = {o.stamp_us, n, cones};
+            CS_IGNORE(cs_slam_add_frame(&g_slam, &f));
+        }
+    }
+}
+
+static uint32_t closures(void) {
+    cs_backend_status_t st = {0};
+    CS_CHECK_EQ_INT(cs_slam_backend_status(&g_slam, &st), CS_OK);
+    return st.closures_accepted;
+}
+
+static void a_lap_ending_at_rest_is_closed(void) {
+    drive_one_lap(8.0);
+    uint32_t driving = closures();
+    stand(0.5);
+    uint32_t half_second = closures();
+    stand(1.5);
+    uint32_t at_rest = closures();
+    printf("  closures accepted: after the drive %u, 0.5 s at rest %u, 1.5 s at rest %u\n", driving, half_second,
+           at_rest);
+    CS_CHECK_EQ_INT(driving, 0); /* the case this covers: the periodic search did not reach the run-out */
+    CS_CHECK_EQ_INT(at_rest, 1);
+    drive_one_lap(8.0);
+    CS_CHECK_EQ_INT(cs_slam_finish(&g_slam), CS_OK);
+    printf("  closures accepted at the end of input: %u\n", closures());
+    CS_CHECK_EQ_INT(closures(), 1);
+}
+
 CS_TEST_MAIN(CS_CASE(factor_jacobians_match_numerical), CS_CASE(profile_cholesky_matches_dense_solve),
-             CS_CASE(smoother_recovers_a_known_lap), CS_CASE(slices_give_the_same_bits))
+             CS_CASE(smoother_recovers_a_known_lap), CS_CASE(slices_give_the_same_bits),
+             CS_CASE(a_lap_ending_at_rest_is_closed))

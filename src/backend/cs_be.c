@@ -12,6 +12,9 @@
 #include "cs_motion.h"
 
 #define SEARCH_EVERY_KF 5u
+/* A car at rest this long with keyframes not yet searched is searched at once (an autocross ends
+ * standing a few metres past the line: the next keyframe, and with it the search, would never come). */
+#define SEARCH_AT_REST_US 1000000
 
 void cs_be_init(cs_slam_t *slam, cs_pose_t start) {
     cs_be_t *be = &slam->be;
@@ -268,10 +271,28 @@ static void start_resolve(cs_slam_t *slam) {
 /* Slices of the per-frame size a finish may take: a 1000-cone lap's solve takes ~600, a re-solve fewer. */
 #define FINISH_MAX_SLICES 100000u
 
+/* The closure search as this frame's work; an accepted closure's solve starts with the next frame. */
+static void search(cs_slam_t *slam) {
+    cs_be_t *be = &slam->be;
+    be->close_countdown = SEARCH_EVERY_KF - 1u;
+    double rot, tx, ty;
+    if (cs_be_closure_search(slam, &rot, &tx, &ty)) {
+        start_solve(slam, rot, tx, ty);
+    }
+}
+
+/* Keyframes were recorded since the last search and no closure is accepted yet. */
+static bool search_pending(const cs_be_t *be) {
+    return be->status.closures_accepted == 0 && be->phase == CS_BE_IDLE && be->close_countdown < SEARCH_EVERY_KF - 1u;
+}
+
 void cs_be_finish(cs_slam_t *slam, cs_time_us_t stamp_us) {
     cs_be_t *be = &slam->be;
     if (!slam->params.be_enabled) {
         return;
+    }
+    if (search_pending(be)) {
+        search(slam); /* end of input: the car is at rest for good */
     }
     for (uint32_t n = 0; n < FINISH_MAX_SLICES && be->phase != CS_BE_IDLE && be->phase != CS_BE_DONE; n++) {
         (void)cs_be_solve_slice(slam);
@@ -302,13 +323,12 @@ void cs_be_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *moti
         } else if (be->close_countdown > 0) {
             be->close_countdown--;
         } else {
-            be->close_countdown = SEARCH_EVERY_KF - 1u;
-            double rot, tx, ty;
-            if (cs_be_closure_search(slam, &rot, &tx, &ty)) {
-                start_solve(slam, rot, tx, ty);
-            }
-            return; /* the search was this frame's work; the solve starts with the next */
+            search(slam);
+            return;
         }
+    } else if (!new_kf && search_pending(be) && stamp_us - be->kf[be->n_kf - 1].stamp_us >= SEARCH_AT_REST_US) {
+        search(slam);
+        return;
     }
     if (be->phase != CS_BE_IDLE && be->phase != CS_BE_DONE) {
         be->status.frames_solving++;
