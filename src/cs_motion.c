@@ -13,6 +13,9 @@ void cs_motion_identity(cs_motion_t *m) {
     m->dt_s = 0.0;
     m->yaw_var_rad2 = 0.0;
     m->accel_mps2 = 0.0;
+    m->gyro_bias_int_rad = 0.0;
+    m->gyro_bias_dt_s = 0.0;
+    m->gyro_bias_var_int_rad2ps = 0.0;
 }
 
 void cs_motion_compose(cs_motion_t *acc, const cs_motion_t *seg) {
@@ -25,6 +28,9 @@ void cs_motion_compose(cs_motion_t *acc, const cs_motion_t *seg) {
     acc->turn_rad += seg->turn_rad;
     acc->dt_s += seg->dt_s;
     acc->yaw_var_rad2 += seg->yaw_var_rad2;
+    acc->gyro_bias_int_rad += seg->gyro_bias_int_rad;
+    acc->gyro_bias_dt_s += seg->gyro_bias_dt_s;
+    acc->gyro_bias_var_int_rad2ps += seg->gyro_bias_var_int_rad2ps;
 }
 
 void cs_motion_arc(double speed_mps, double yaw_rate_radps, double dt_s, cs_motion_t *out) {
@@ -47,6 +53,9 @@ void cs_motion_arc(double speed_mps, double yaw_rate_radps, double dt_s, cs_moti
     out->dt_s = dt_s;
     out->yaw_var_rad2 = 0.0;
     out->accel_mps2 = 0.0;
+    out->gyro_bias_int_rad = 0.0;
+    out->gyro_bias_dt_s = 0.0;
+    out->gyro_bias_var_int_rad2ps = 0.0;
 }
 
 cs_pose_t cs_pose_apply(cs_pose_t pose, const cs_motion_t *m) {

@@ -157,6 +157,9 @@ cs_status_t cs_slam_add_odometry(cs_slam_t *slam, const cs_odom_sample_t *sample
     double rate_var;
     cs_calib_yaw_rate(p, &slam->calib, &in, &e.yaw_rate_radps, &rate_var);
     e.yaw_var_rate_rad2ps = cs_calib_heading_var_rate(p, &slam->calib, &in);
+    e.gyro_corrected = in.has_gyro && !in.standstill;
+    e.gyro_bias_radps = e.gyro_corrected ? slam->calib.x[CS_CAL_GYRO_BIAS] : 0.0;
+    e.gyro_bias_var_radps2 = e.gyro_corrected ? slam->calib.P[CS_CAL_GYRO_BIAS][CS_CAL_GYRO_BIAS] : 0.0;
     cs_calib_update(p, &slam->calib, &in);
     bool folded;
     cs_status_t st = cs_sync_push(&slam->sync, &e, &folded);

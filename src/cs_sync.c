@@ -47,6 +47,17 @@ static void controls_at(const cs_sync_t *s, cs_time_us_t t, double *v, double *r
     *var_rate = b->yaw_var_rate_rad2ps;
 }
 
+/* The sample whose gyro-bias correction holds at time t: the one that ends the interval t is in (its
+ * bias is the one its yaw rate was corrected with), the newest after the history. */
+static const cs_odom_entry_t *bias_at(const cs_sync_t *s, cs_time_us_t t) {
+    for (uint32_t i = 0; i < s->count; i++) {
+        if (entry(s, i)->stamp_us >= t) {
+            return entry(s, i);
+        }
+    }
+    return entry(s, s->count - 1);
+}
+
 /* One piece [t0, t1] with the controls at its midpoint: for controls linear in time the midpoint
  * value is the exact average over the piece. */
 static void integrate_piece(const cs_sync_t *s, cs_time_us_t t0, cs_time_us_t t1, cs_motion_t *acc) {
@@ -59,6 +70,12 @@ static void integrate_piece(const cs_sync_t *s, cs_time_us_t t0, cs_time_us_t t1
     cs_motion_t seg;
     cs_motion_arc(v, rate, (double)(t1 - t0) * 1e-6, &seg);
     seg.yaw_var_rad2 = var_rate * seg.dt_s;
+    const cs_odom_entry_t *b = bias_at(s, mid);
+    if (b->gyro_corrected) {
+        seg.gyro_bias_int_rad = b->gyro_bias_radps * seg.dt_s;
+        seg.gyro_bias_dt_s = seg.dt_s;
+        seg.gyro_bias_var_int_rad2ps = b->gyro_bias_var_radps2 * seg.dt_s;
+    }
     cs_motion_compose(acc, &seg);
 }
 

@@ -258,6 +258,53 @@ static void smoother_recovers_a_known_lap(void) {
     }
 }
 
+/* The front end's gyro bias was 0.01 rad/s off (and unsure: sigma 0.01) for the lap's first 2 s, then
+ * right (sigma 1e-4); the calibration knows the truth at the solve. Without the heading fix the smoother
+ * takes those 2 s of heading error for odometry noise spread over the lap (metres off); with it each
+ * stretch is re-corrected with the blended bias, and the lap comes out right to millimetres. */
+static double solve_with_an_early_bias_error(uint32_t heading_fix) {
+    build_lap(&g_slam, 0.0);
+    g_slam.params.be_gyro_bias_sigma_radps = 1e-6; /* held: only the heading fix can mend it */
+    g_slam.params.be_curvature_sigma_radpm = 1e-6;
+    g_slam.params.be_heading_fix = heading_fix;
+    g_slam.calib.x[CS_CAL_GYRO_BIAS] = 0.0;
+    g_slam.calib.P[CS_CAL_GYRO_BIAS][CS_CAL_GYRO_BIAS] = 1e-8;
+    cs_be_t *be = &g_slam.be;
+    cs_pose_t dr = be->kf[0].pose;
+    for (uint32_t k = 1; k < be->n_kf; k++) {
+        cs_be_kf_t *kf = &be->kf[k];
+        kf->stamp_us = (cs_time_us_t)k * 100000;
+        bool early = (double)k * kf->odo.dt_s <= 2.0;
+        double b_used = early ? 0.01 : 0.0, v_used = early ? 1e-4 : 1e-8;
+        /* Integrated gyro - b_used (the true bias 0): the heading and, by half of it, the chord turn. */
+        double err = -b_used * kf->odo.dt_s, sn = sin(0.5 * err), cn = cos(0.5 * err), dx = kf->odo.dx_m;
+        kf->odo.dx_m = cn * dx - sn * kf->odo.dy_m;
+        kf->odo.dy_m = sn * dx + cn * kf->odo.dy_m;
+        kf->odo.dyaw_rad += err;
+        kf->odo.gyro_bias_int_rad = b_used * kf->odo.dt_s;
+        kf->odo.gyro_bias_dt_s = kf->odo.dt_s;
+        kf->odo.gyro_bias_var_int_rad2ps = v_used * kf->odo.dt_s;
+        dr = cs_pose_apply(dr, &kf->odo);
+        kf->fe_pose = kf->pose = dr;
+    }
+    cs_be_heading_fix(&g_slam);
+    (void)solve_to_end(&g_slam, 1e12);
+    double max_err = 0.0;
+    for (uint32_t k = 0; k < be->n_kf; k++) {
+        cs_pose_t t = lap_truth(k), x = be->kf[k].pose;
+        double e = cs_sqrt((t.x_m - x.x_m) * (t.x_m - x.x_m) + (t.y_m - x.y_m) * (t.y_m - x.y_m));
+        max_err = e > max_err ? e : max_err;
+    }
+    return max_err;
+}
+
+static void heading_fix_undoes_an_early_bias_error(void) {
+    double without = solve_with_an_early_bias_error(0), with = solve_with_an_early_bias_error(1);
+    printf("  max pose error over the lap: %.3f m without the heading fix, %.2e m with it\n", without, with);
+    CS_CHECK(without > 0.5);
+    CS_CHECK(with < 0.01); /* what is left: the blend keeps a trace of the early estimate (v_T + q tau > 0) */
+}
+
 static void slices_give_the_same_bits(void) {
     static cs_pose_t one[LAP_KF * 2];
     build_lap(&g_slam, 0.002);
@@ -340,4 +387,4 @@ static void a_lap_ending_at_rest_is_closed(void) {
 
 CS_TEST_MAIN(CS_CASE(factor_jacobians_match_numerical), CS_CASE(profile_cholesky_matches_dense_solve),
              CS_CASE(smoother_recovers_a_known_lap), CS_CASE(slices_give_the_same_bits),
-             CS_CASE(a_lap_ending_at_rest_is_closed))
+             CS_CASE(heading_fix_undoes_an_early_bias_error), CS_CASE(a_lap_ending_at_rest_is_closed))

@@ -36,6 +36,12 @@ typedef struct {
     double dt_s;      /* time it took */
     double yaw_var_rad2; /* heading variance from the calibration's own uncertainty over the motion */
     double accel_mps2; /* mean longitudinal acceleration over the motion (absolute): wheel slip grows with it */
+    /* The gyro bias the yaw rate was corrected with, integrated over the time it was (moving, with a
+     * gyro), that time, and the bias estimate's variance integrated the same way: the back-end re-does
+     * the correction with what the calibration knows later (cs_be_heading_fix). */
+    double gyro_bias_int_rad;
+    double gyro_bias_dt_s;
+    double gyro_bias_var_int_rad2ps;
 } cs_motion_t;
 
 /* One odometry sample as the motion model integrates it: the rear-axle speed and the yaw rate that
@@ -45,6 +51,9 @@ typedef struct {
     double speed_mps;
     double yaw_rate_radps;
     double yaw_var_rate_rad2ps; /* heading variance per second that the yaw rate's calibration adds */
+    bool gyro_corrected;        /* yaw_rate is the gyro less gyro_bias_radps (moving, with a gyro) */
+    double gyro_bias_radps;     /* the bias estimate it was corrected with, and that estimate's variance */
+    double gyro_bias_var_radps2;
 } cs_odom_entry_t;
 
 /* Odometry self-calibration (src/cs_calib.h): a Kalman filter over five systematic errors. */
@@ -258,6 +267,7 @@ typedef struct {
     cs_pose_t fe_pose;     /* the filter's pose here, in the filter's present frame (moved at each adoption) */
     cs_pose_t pose;        /* the variable: initial guess fe_pose, then the solution */
     cs_motion_t odo;       /* odometry from the previous keyframe to this one: the between factor */
+    double dyaw_fix_rad;   /* added to odo's heading change: the gyro bias re-estimated (cs_be_heading_fix) */
     double travel_m;       /* distance driven from the start to here */
     double speed_mps;      /* the odometry's speed here (the slip factor's regressor is its change) */
     uint32_t obs_first;    /* its range-bearing observations: obs[obs_first .. obs_first + n_obs) */

@@ -112,9 +112,29 @@ static void seed_cones(cs_be_t *be) {
     }
 }
 
+void cs_be_heading_fix(cs_slam_t *slam) {
+    cs_be_t *be = &slam->be;
+    const cs_params_t *p = &slam->params;
+    double b_t = slam->calib.x[CS_CAL_GYRO_BIAS], v_t = slam->calib.P[CS_CAL_GYRO_BIAS][CS_CAL_GYRO_BIAS];
+    double q = p->gyro_bias_walk_radps * p->gyro_bias_walk_radps;
+    cs_time_us_t t_end = be->kf[be->n_kf - 1].stamp_us;
+    for (uint32_t k = 1; k < be->n_kf; k++) {
+        const cs_motion_t *z = &be->kf[k].odo;
+        double fix = 0.0;
+        if (p->be_heading_fix && z->gyro_bias_dt_s > 0.0 && z->gyro_bias_var_int_rad2ps > 0.0) {
+            double b_k = z->gyro_bias_int_rad / z->gyro_bias_dt_s, v_k = z->gyro_bias_var_int_rad2ps / z->gyro_bias_dt_s;
+            double v_back = v_t + q * ((double)(t_end - be->kf[k].stamp_us) * 1e-6 + 0.5 * z->dt_s);
+            double b_s = (b_k * v_back + b_t * v_k) / (v_k + v_back);
+            fix = (b_k - b_s) * z->gyro_bias_dt_s;
+        }
+        be->kf[k].dyaw_fix_rad = fix;
+    }
+}
+
 static void start_solve(cs_slam_t *slam, double rot_rad, double tx_m, double ty_m) {
     cs_be_t *be = &slam->be;
     const cs_params_t *p = &slam->params;
+    cs_be_heading_fix(slam);
     uint32_t last = be->n_kf - 1, k0 = last;
     while (k0 > 0 && be->kf[k0 - 1].travel_m >= be->kf[last].travel_m - p->closure_local_travel_m) {
         k0--;
@@ -262,6 +282,7 @@ static void adopt(cs_slam_t *slam, cs_time_us_t stamp_us) {
  * of the fixed map sharpen it. */
 static void start_resolve(cs_slam_t *slam) {
     cs_be_t *be = &slam->be;
+    cs_be_heading_fix(slam);
     be->merge_rounds = 0;
     be->status.iterations = 0;
     be->status.slices = 0;

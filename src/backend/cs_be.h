@@ -18,6 +18,14 @@ void cs_be_init(cs_slam_t *slam, cs_pose_t start);
 void cs_be_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *motion, const cs_obs_t *obs, uint32_t n_obs);
 /* End of input: a pending solve runs to its end and is adopted at stamp_us (see cs_slam_finish). */
 void cs_be_finish(cs_slam_t *slam, cs_time_us_t stamp_us);
+/* Sets each keyframe's dyaw_fix_rad (when a solve starts): the heading each stretch would have had
+ * with the gyro bias known now. The front end corrected a stretch with the estimate it had then (b_k,
+ * variance v_k); the calibration's present estimate (b_T, v_T), carried back to the stretch through the
+ * bias's random walk (v_T + q tau), is a later look at the same bias. Their inverse-variance blend is the
+ * bias applied: it follows b_T where the early estimate was unsure (a car that moves off without
+ * standing still first: its first seconds turn the whole lap about the start) and b_k where the walk
+ * since makes b_T stale. */
+void cs_be_heading_fix(cs_slam_t *slam);
 
 /* ---- cs_be_record.c ------------------------------------------------------------------------- */
 /* Adds a keyframe at the filter's map pose if the car moved far enough; true if one was added. */
@@ -38,6 +46,9 @@ void cs_be_obs_world(const cs_be_t *be, const cs_be_obs_t *z, double *x_m, doubl
 bool cs_be_closure_search(cs_slam_t *slam, double *rot_rad, double *tx_m, double *ty_m);
 
 /* ---- cs_be_factors.c: residuals and Jacobians ------------------------------------------------ */
+/* Keyframe k's odometry as the between factor uses it: the recorded motion with its heading re-corrected
+ * (dyaw_fix_rad, set when a solve starts). */
+cs_motion_t cs_be_odometry(const cs_be_t *be, uint32_t k);
 /* Between factor of keyframes i -> j with odometry z, the change dke of v^2/2 over it, and the
  * calibration residuals cal (gyro bias rad/s, curvature rad/m, speed scale, slip 1/(m/s^2)):
  * e (3), de/dxi (3x3), de/dxj (3x3), de/dcal (3xCS_BE_CAL_N). */

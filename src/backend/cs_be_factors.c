@@ -19,6 +19,21 @@ double cs_be_moving_s(const cs_motion_t *z) {
     return z->dist_m >= 1.0 * z->dt_s ? z->dt_s : 0.0;
 }
 
+cs_motion_t cs_be_odometry(const cs_be_t *be, uint32_t k) {
+    cs_motion_t z = be->kf[k].odo;
+    double fix = be->kf[k].dyaw_fix_rad;
+    if (fix != 0.0) {
+        /* The heading error grew over the stretch: its end point turns by half of it. */
+        double s, c;
+        cs_sincos(0.5 * fix, &s, &c);
+        double dx = z.dx_m;
+        z.dx_m = c * dx - s * z.dy_m;
+        z.dy_m = s * dx + c * z.dy_m;
+        z.dyaw_rad = cs_wrap_pi(z.dyaw_rad + fix);
+    }
+    return z;
+}
+
 void cs_be_between(const cs_pose_t *xi, const cs_pose_t *xj, const cs_motion_t *z, double dke_m2ps2,
                    const double cal[CS_BE_CAL_N], double e[3], double ji[3][3], double jj[3][3],
                    double jc[3][CS_BE_CAL_N]) {
@@ -90,7 +105,16 @@ static bool inverse3(double a[3][3], double out[3][3]) {
 
 void cs_be_between_info(const cs_params_t *p, const cs_motion_t *z, double w[3][3]) {
     double q[3][3];
-    cs_motion_covariance(p, z, 0.0, q);
+    cs_motion_t white = *z;
+    if (p->be_heading_fix) {
+        /* The calibration's unlearnt error is one slowly walking bias, not noise drawn afresh each
+         * stretch; as white noise it made the first seconds (bias still unsure) the most flexible part of
+         * the lap, and a closure's heading correction went there, turning the lap about the start. With
+         * the heading fix the bias is re-estimated instead (cs_be_odometry), so only the motion's own
+         * noise is left here. */
+        white.yaw_var_rad2 = 0.0;
+    }
+    cs_motion_covariance(p, &white, 0.0, q);
     /* Floors: a stretch spent standing still still has a pose variable to pin. */
     q[0][0] += 1e-6;
     q[1][1] += 1e-6;

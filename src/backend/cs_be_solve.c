@@ -92,7 +92,8 @@ static double factor_cost(const cs_slam_t *slam, uint32_t f) {
     if (f + 1u < be->s_kf) {
         uint32_t k = f + 1u;
         double j1[3][3], j2[3][3], j3[3][CS_BE_CAL_N];
-        cs_be_between(&be->kf[k - 1].pose, &be->kf[k].pose, &be->kf[k].odo, cs_be_dke(be, k), be->calib, e, j1, j2, j3);
+        cs_motion_t z = cs_be_odometry(be, k);
+        cs_be_between(&be->kf[k - 1].pose, &be->kf[k].pose, &z, cs_be_dke(be, k), be->calib, e, j1, j2, j3);
         cs_be_between_info(p, &be->kf[k].odo, w);
         return quad3(w, e, 3);
     }
@@ -309,7 +310,8 @@ static void accumulate(cs_be_t *be, uint32_t rdim, const double *e, const double
 static void linearise_between(cs_slam_t *slam, uint32_t k) {
     cs_be_t *be = &slam->be;
     double e[3], ji[3][3], jj[3][3], jc[3][CS_BE_CAL_N], w[3][3], jac[3][MAX_COLS];
-    cs_be_between(&be->kf[k - 1].pose, &be->kf[k].pose, &be->kf[k].odo, cs_be_dke(be, k), be->calib, e, ji, jj, jc);
+    cs_motion_t z = cs_be_odometry(be, k);
+    cs_be_between(&be->kf[k - 1].pose, &be->kf[k].pose, &z, cs_be_dke(be, k), be->calib, e, ji, jj, jc);
     cs_be_between_info(&slam->params, &be->kf[k].odo, w);
     for (uint32_t r = 0; r < 3; r++) {
         for (uint32_t c = 0; c < 3; c++) {
