@@ -188,22 +188,29 @@ void cs_fs_init(cs_slam_t *slam, cs_pose_t start) {
     cs_grid_init(&fs->grid, slam->params.grid_cell_m);
 }
 
-/* S = Hx Q Hx^T + Hm Pm Hm^T + R for a landmark seen from an uncertain pose (the hot loop of the
- * filter: written out, symmetric by construction). */
-static void innovation_cov(double hx[2][3], double q[3][3], double hm[2][2], const cs_lm_t *lm, double r[2][2],
-                           double s[2][2]) {
-    double t[2][3];
-    for (int i = 0; i < 2; i++) {
-        for (int b = 0; b < 3; b++) {
-            t[i][b] = hx[i][0] * q[0][b] + hx[i][1] * q[1][b] + hx[i][2] * q[2][b];
-        }
-    }
+/* S = T Hx^T + Hm Pm Hm^T + R, with T = Hx Q (2x3) given: the innovation covariance of a landmark
+ * seen from an uncertain pose (the hot loop of the filter: written out, symmetric by construction). */
+static void innovation_cov_t(double t[2][3], double hx[2][3], double hm[2][2], const cs_lm_t *lm, double r[2][2],
+                             double s[2][2]) {
     double u0x = hm[0][0] * lm->pxx_m2 + hm[0][1] * lm->pxy_m2, u0y = hm[0][0] * lm->pxy_m2 + hm[0][1] * lm->pyy_m2;
     double u1x = hm[1][0] * lm->pxx_m2 + hm[1][1] * lm->pxy_m2, u1y = hm[1][0] * lm->pxy_m2 + hm[1][1] * lm->pyy_m2;
     s[0][0] = r[0][0] + t[0][0] * hx[0][0] + t[0][1] * hx[0][1] + t[0][2] * hx[0][2] + u0x * hm[0][0] + u0y * hm[0][1];
     s[1][1] = r[1][1] + t[1][0] * hx[1][0] + t[1][1] * hx[1][1] + t[1][2] * hx[1][2] + u1x * hm[1][0] + u1y * hm[1][1];
     s[0][1] = s[1][0] =
         r[0][1] + t[0][0] * hx[1][0] + t[0][1] * hx[1][1] + t[0][2] * hx[1][2] + u0x * hm[1][0] + u0y * hm[1][1];
+}
+
+/* S = Hx Q Hx^T + Hm Pm Hm^T + R. */
+static void innovation_cov(double hx[2][3], double q[3][3], double hm[2][2], const cs_lm_t *lm, double r[2][2],
+                           double s[2][2]) {
+    double t[2][3]; /* written out: GCC -O2 kept these loops, and they ran once per prediction */
+    t[0][0] = hx[0][0] * q[0][0] + hx[0][1] * q[1][0] + hx[0][2] * q[2][0];
+    t[0][1] = hx[0][0] * q[0][1] + hx[0][1] * q[1][1] + hx[0][2] * q[2][1];
+    t[0][2] = hx[0][0] * q[0][2] + hx[0][1] * q[1][2] + hx[0][2] * q[2][2];
+    t[1][0] = hx[1][0] * q[0][0] + hx[1][1] * q[1][0] + hx[1][2] * q[2][0];
+    t[1][1] = hx[1][0] * q[0][1] + hx[1][1] * q[1][1] + hx[1][2] * q[2][1];
+    t[1][2] = hx[1][0] * q[0][2] + hx[1][1] * q[1][2] + hx[1][2] * q[2][2];
+    innovation_cov_t(t, hx, hm, lm, r, s);
 }
 
 /* Draw from N(mu, sig) with a 3x3 Cholesky factor; a non-positive pivot contributes no noise. */
@@ -240,7 +247,11 @@ static cs_pose_t sample_pose(cs_rng_t *rng, const double mu[3], double sig[3][3]
 /* FastSLAM 2.0 proposal: fold one associated observation into the pose Gaussian (mu, sig), and
  * return its log-likelihood under the proposal so far. Taken in turn, the observations' likelihoods
  * multiply to the frame's (Montemerlo et al.): each sees the pose as the earlier ones left it, so the
- * shared pose uncertainty is counted once, not once per cone. */
+ * shared pose uncertainty is counted once, not once per cone.
+ * sig is exactly symmetric (q is built so: cs_motion_covariance writes q[i][j] and q[j][i] from one
+ * expression, tests/test_perf_symmetry.c holds it; every step below keeps it so), and S too, which the
+ * arithmetic uses: Hx sig == (sig Hx^T)^T bit for bit (products commute), so it is formed once, and
+ * S^-1 has one off-diagonal quotient. Each value is still the same expression as written out in full. */
 static double refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_lm_t *lm, double mu[3],
                               double sig[3][3]) {
     cs_pose_t m = {mu[0], mu[1], mu[2]};
@@ -249,25 +260,26 @@ static double refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_
         return 0.0;
     }
     cs_obs_noise(p, o->range_m, r);
+    double sht[3][2], t[2][3]; /* sig Hx^T and its transpose Hx sig */
+    for (int i = 0; i < 3; i++) {
+        sht[i][0] = sig[i][0] * hx[0][0] + sig[i][1] * hx[0][1] + sig[i][2] * hx[0][2];
+        sht[i][1] = sig[i][0] * hx[1][0] + sig[i][1] * hx[1][1] + sig[i][2] * hx[1][2];
+        t[0][i] = sht[i][0];
+        t[1][i] = sht[i][1];
+    }
     double s[2][2];
     /* Sx = Hx sig Hx^T + (Hm Pm Hm^T + R) */
-    innovation_cov(hx, sig, hm, lm, r, s);
+    innovation_cov_t(t, hx, hm, lm, r, s);
     double det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
     if (!(det > 0.0)) {
         return 0.0;
     }
-    double si[2][2] = {{s[1][1] / det, -s[0][1] / det}, {-s[1][0] / det, s[0][0] / det}};
-    double sht[3][2]; /* sig Hx^T */
-    for (int i = 0; i < 3; i++) {
-        for (int j = 0; j < 2; j++) {
-            sht[i][j] = sig[i][0] * hx[j][0] + sig[i][1] * hx[j][1] + sig[i][2] * hx[j][2];
-        }
-    }
+    double si01 = -s[0][1] / det; /* == -s[1][0] / det */
+    double si[2][2] = {{s[1][1] / det, si01}, {si01, s[0][0] / det}};
     double k[3][2];
     for (int i = 0; i < 3; i++) {
-        for (int j = 0; j < 2; j++) {
-            k[i][j] = sht[i][0] * si[0][j] + sht[i][1] * si[1][j];
-        }
+        k[i][0] = sht[i][0] * si[0][0] + sht[i][1] * si[1][0];
+        k[i][1] = sht[i][0] * si[0][1] + sht[i][1] * si[1][1];
     }
     double nu[2] = {o->range_m - zr, cs_wrap_pi(o->bearing_rad - zb)};
     double d2 = nu[0] * (si[0][0] * nu[0] + si[0][1] * nu[1]) + nu[1] * (si[1][0] * nu[0] + si[1][1] * nu[1]);
@@ -275,16 +287,17 @@ static double refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_
         mu[i] += k[i][0] * nu[0] + k[i][1] * nu[1];
     }
     mu[2] = cs_wrap_pi(mu[2]);
-    /* sig -= K S K^T == K (sig Hx^T)^T, symmetrised; diagonal kept non-negative. */
+    /* sig -= K S K^T == K (sig Hx^T)^T, symmetrised (each pair once: the sum commutes); diagonal
+     * kept non-negative. */
     double ns[3][3];
     for (int i = 0; i < 3; i++) {
-        for (int j = 0; j < 3; j++) {
-            ns[i][j] = sig[i][j] - (k[i][0] * sht[j][0] + k[i][1] * sht[j][1]);
-        }
+        ns[i][0] = sig[i][0] - (k[i][0] * sht[0][0] + k[i][1] * sht[0][1]);
+        ns[i][1] = sig[i][1] - (k[i][0] * sht[1][0] + k[i][1] * sht[1][1]);
+        ns[i][2] = sig[i][2] - (k[i][0] * sht[2][0] + k[i][1] * sht[2][1]);
     }
     for (int i = 0; i < 3; i++) {
-        for (int j = 0; j < 3; j++) {
-            sig[i][j] = 0.5 * (ns[i][j] + ns[j][i]);
+        for (int j = i; j < 3; j++) {
+            sig[i][j] = sig[j][i] = 0.5 * (ns[i][j] + ns[j][i]);
         }
         if (sig[i][i] < 0.0) {
             sig[i][i] = 0.0;
@@ -293,13 +306,12 @@ static double refine_proposal(const cs_params_t *p, const cs_obs_t *o, const cs_
     return -0.5 * d2 - LOG_2PI - 0.5 * cs_log(det);
 }
 
-/* Whether a fixed (adopted) landmark lies within localise_clearance_m of detection k seen from x. */
-static bool near_fixed(const cs_slam_t *slam, const cs_particle_t *pt, const cs_pose_t *x, const cs_obs_t *o,
-                       uint32_t k) {
+/* Whether a fixed (adopted) landmark lies within localise_clearance_m of detection k seen from x;
+ * (s, c) are the sine and cosine of x's heading. */
+static bool near_fixed(const cs_slam_t *slam, const cs_particle_t *pt, const cs_pose_t *x, double s, double c,
+                       const cs_obs_t *o, uint32_t k) {
     const cs_fastslam_t *fs = &slam->u.fs;
     double r2 = slam->params.localise_clearance_m * slam->params.localise_clearance_m;
-    double s, c;
-    cs_sincos(x->yaw_rad, &s, &c);
     double wx = x->x_m + c * o->x_m - s * o->y_m, wy = x->y_m + s * o->x_m + c * o->y_m;
     for (uint32_t i = 0; i < fs->n_cand[k]; i++) {
         const cs_lm_t *lm = lm_get(fs, pt, fs->cand[k][i]);
@@ -313,32 +325,74 @@ static bool near_fixed(const cs_slam_t *slam, const cs_particle_t *pt, const cs_
     return false;
 }
 
-static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_t *mo, const cs_obs_t *obs,
-                            uint32_t n_obs) {
+/* A new mark value for an array of per-slot marks (hit_mark, pred_mark): after 2^32 particle
+ * updates the counter wraps, and every old mark is forgotten once. */
+static uint32_t next_mark(uint32_t *counter, uint32_t *marks) {
+    if (++*counter == 0) {
+        for (uint32_t i = 0; i < CS_MAX_LANDMARKS; i++) {
+            marks[i] = 0;
+        }
+        *counter = 1;
+    }
+    return *counter;
+}
+
+/* One particle's frame: its pose moved by the motion (pred) with the motion's covariance (q), the
+ * heading's sine and cosine, and the marks of this particle's update. */
+typedef struct {
+    cs_pose_t pred;
+    double q[3][3];
+    double sin_yaw, cos_yaw;
+    uint32_t pred_mark;
+} cs_fs_view_t;
+
+/* The cached prediction of slot's landmark from this particle's predicted pose, made the first time
+ * the particle meets it in this frame: range, bearing and innovation covariance. Its ok folds in
+ * what cs_mahalanobis2 checks of S (det > 0 and finite, S00 > 0), which depends on S only. */
+static uint32_t predict_once(cs_fastslam_t *fs, const cs_params_t *p, cs_fs_view_t *v, const cs_lm_t *lm,
+                             uint32_t slot, double range_m, uint32_t *n_pred) {
+    if (fs->pred_mark[slot] == v->pred_mark) {
+        return fs->pred_idx[slot];
+    }
+    uint32_t ci = (*n_pred)++;
+    fs->pred_mark[slot] = v->pred_mark;
+    fs->pred_idx[slot] = (uint16_t)ci;
+    double hx[2][3], hm[2][2], r[2][2];
+    bool ok = cs_obs_predict(&v->pred, lm->mx_m, lm->my_m, &fs->pred[ci].zr_m, &fs->pred[ci].zb_rad, hx, hm);
+    if (ok) {
+        double (*s)[2] = fs->pred[ci].s;
+        cs_obs_noise(p, range_m, r);
+        innovation_cov(hx, v->q, hm, lm, r, s);
+        double det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
+        ok = det > 0.0 && s[0][0] > 0.0 && det - det == 0.0;
+    }
+    fs->pred[ci].ok = ok;
+    return ci;
+}
+
+/* nu^T S^-1 nu, the same expression (and so the same bits) as cs_mahalanobis2, for an S that
+ * predict_once found positive definite. False when the result is not finite. */
+static bool gate_d2(double s[2][2], const double nu[2], double *d2) {
+    double det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
+    double v = (s[1][1] * nu[0] * nu[0] - (s[0][1] + s[1][0]) * nu[0] * nu[1] + s[0][0] * nu[1] * nu[1]) / det;
+    *d2 = v;
+    return v == v && v - v == 0.0;
+}
+
+/* Job 1, association at the predicted pose, with the motion's uncertainty in the gate: fills the
+ * scratch's pairs, min_d2, assign and fate, and returns how many pairs there are. */
+static uint32_t associate(cs_slam_t *slam, const cs_particle_t *pt, cs_fs_view_t *v, const cs_obs_t *obs,
+                          uint32_t n_obs) {
     cs_fastslam_t *fs = &slam->u.fs;
     const cs_params_t *p = &slam->params;
     cs_assoc_scratch_t *sc = &fs->scratch;
-    cs_pose_t pred = cs_pose_apply(pt->pose, mo);
-    double q[3][3];
-    cs_motion_covariance(p, mo, pred.yaw_rad, q);
-
-    /* Association at the predicted pose, with the motion's uncertainty in the gate. */
-    uint32_t n_pairs = 0;
-    uint32_t n_pred = 0;
-    if (++fs->pred_counter == 0) {
-        /* Wrapped after 2^32 particle updates: forget every old mark once. */
-        for (uint32_t i = 0; i < CS_MAX_LANDMARKS; i++) {
-            fs->pred_mark[i] = 0;
-        }
-        fs->pred_counter = 1;
-    }
-    const uint32_t pred_mark = fs->pred_counter;
-    double ps, pc;
-    cs_sincos(pred.yaw_rad, &ps, &pc);
+    /* A colour penalty only adds, so a pair already outside new_landmark_chi2 needs no colour. */
+    bool tag_adds = p->assoc_tag_mismatch_d2 >= 0.0;
+    uint32_t n_pairs = 0, n_pred = 0;
     for (uint32_t k = 0; k < n_obs; k++) {
         sc->min_d2[k] = HUGE_VAL;
-        double wx = pred.x_m + pc * obs[k].x_m - ps * obs[k].y_m;
-        double wy = pred.y_m + ps * obs[k].x_m + pc * obs[k].y_m;
+        double wx = v->pred.x_m + v->cos_yaw * obs[k].x_m - v->sin_yaw * obs[k].y_m;
+        double wy = v->pred.y_m + v->sin_yaw * obs[k].x_m + v->cos_yaw * obs[k].y_m;
         for (uint32_t c = 0; c < fs->n_cand[k]; c++) {
             uint32_t slot = fs->cand[k][c];
             const cs_lm_t *lm = lm_get(fs, pt, slot);
@@ -351,56 +405,52 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
             if (ex * ex + ey * ey > fs->cand_r2_m2[k]) {
                 continue;
             }
-            /* Another colour still counts against founding a duplicate (tags swap), and may match
-             * at a penalty. */
-            double tag_d2 = cs_tag_compatible(obs[k].tag, cs_lm_tag(lm)) ? 0.0 : p->assoc_tag_mismatch_d2;
-            if (fs->pred_mark[slot] != pred_mark) {
-                /* First time this particle meets this landmark in this frame: predict it once. */
-                uint32_t ci = n_pred++;
-                fs->pred_mark[slot] = pred_mark;
-                fs->pred_idx[slot] = (uint16_t)ci;
-                double hx[2][3], hm[2][2], r[2][2];
-                fs->pred[ci].ok = cs_obs_predict(&pred, lm->mx_m, lm->my_m, &fs->pred[ci].zr_m, &fs->pred[ci].zb_rad,
-                                                 hx, hm);
-                if (fs->pred[ci].ok) {
-                    cs_obs_noise(p, obs[k].range_m, r);
-                    innovation_cov(hx, q, hm, lm, r, fs->pred[ci].s);
-                }
-            }
-            uint32_t ci = fs->pred_idx[slot];
+            uint32_t ci = predict_once(fs, p, v, lm, slot, obs[k].range_m, &n_pred);
             if (!fs->pred[ci].ok) {
                 continue;
             }
             double (*s)[2] = fs->pred[ci].s;
             double nu[2] = {obs[k].range_m - fs->pred[ci].zr_m, cs_wrap_pi(obs[k].bearing_rad - fs->pred[ci].zb_rad)};
             double d2;
-            if (!cs_mahalanobis2(s, nu, &d2, NULL)) {
+            if (!gate_d2(s, nu, &d2)) {
                 continue;
             }
             if (d2 < sc->min_d2[k]) {
                 sc->min_d2[k] = d2;
             }
-            d2 += tag_d2;
+            if (d2 >= p->new_landmark_chi2 && tag_adds) {
+                continue;
+            }
+            /* Another colour still counts against founding a duplicate (tags swap), and may match
+             * at a penalty. */
+            d2 += cs_tag_compatible(obs[k].tag, cs_lm_tag(lm)) ? 0.0 : p->assoc_tag_mismatch_d2;
             if (d2 < p->new_landmark_chi2) {
-                /* det > 0 was checked; its log is needed only if this pair wins. */
-                double det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
                 sc->pairs[n_pairs].obs = k;
                 sc->pairs[n_pairs].slot = slot;
                 sc->pairs[n_pairs].d2 = d2;
-                sc->pairs[n_pairs].det = det;
+                sc->pairs[n_pairs].det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
                 n_pairs++;
             }
         }
     }
     cs_assoc_solve(p, obs, sc->pairs, n_pairs, n_obs, sc->min_d2, sc->assign, sc->fate);
+    return n_pairs;
+}
 
-    /* The proposal refined by each matched observation in turn, and the importance weight from the
-     * same sequence. (Charging an unmatched detection its nearest candidate's likelihood was tried:
-     * on randomised cars it made the pose worse, 1.2 -> 5.8 m RMSE on one run.) */
+/* Job 2, the importance weight and the proposal: (mu, sig) starts at the predicted pose and its
+ * motion covariance and is refined by each matched observation in turn; returns the frame's log
+ * weight from the same sequence. (Charging an unmatched detection its nearest candidate's
+ * likelihood was tried: on randomised cars it made the pose worse, 1.2 -> 5.8 m RMSE on one run.) */
+static double weigh(const cs_slam_t *slam, const cs_particle_t *pt, const cs_fs_view_t *v, const cs_obs_t *obs,
+                    uint32_t n_obs, double mu[3], double sig[3][3]) {
+    const cs_fastslam_t *fs = &slam->u.fs;
+    const cs_params_t *p = &slam->params;
+    const cs_assoc_scratch_t *sc = &fs->scratch;
     double log_w = 0.0;
-    double mu[3] = {pred.x_m, pred.y_m, pred.yaw_rad};
-    double sig[3][3];
-    memcpy(sig, q, sizeof sig);
+    mu[0] = v->pred.x_m;
+    mu[1] = v->pred.y_m;
+    mu[2] = v->pred.yaw_rad;
+    memcpy(sig, v->q, sizeof v->q);
     for (uint32_t k = 0; k < n_obs; k++) {
         if (sc->fate[k] == CS_OBS_NEW) {
             log_w += p->new_landmark_log_weight;
@@ -411,25 +461,48 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
             }
         }
     }
-    cs_pose_t x = sample_pose(&slam->rng, mu, sig);
-    pt->pose = x;
-    pt->log_w += log_w;
+    return log_w;
+}
 
-    if (++fs->mark_counter == 0) {
-        /* Wrapped after 2^32 particle updates: forget every old mark once. */
-        for (uint32_t i = 0; i < CS_MAX_LANDMARKS; i++) {
-            fs->hit_mark[i] = 0;
-        }
-        fs->mark_counter = 1;
+/* Job 4a: observation k founds a landmark in this particle, in the slot the first particle to found
+ * it from this observation took (so particles agree on its id). */
+static void found_landmark(cs_slam_t *slam, cs_particle_t *pt, const cs_pose_t *x, const cs_obs_t *o, uint32_t k,
+                           uint32_t mark) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    const cs_params_t *p = &slam->params;
+    uint32_t slot = fs->new_slot[k];
+    if (slot == CS_SLOT_FAILED) {
+        return;
     }
-    uint32_t mark = fs->mark_counter;
-    /* A landmark an ambiguous observation may have seen is not missed. */
-    for (uint32_t i = 0; i < n_pairs; i++) {
-        if (sc->fate[sc->pairs[i].obs] == CS_OBS_AMBIGUOUS) {
-            fs->hit_mark[sc->pairs[i].slot] = mark; /* every pair is within new_landmark_chi2 */
+    double mx, my, cov[2][2];
+    cs_lm_from_obs(p, x, o, &mx, &my, cov);
+    if (slot == CS_SLOT_NONE) {
+        slot = slot_alloc(fs);
+        if (slot == CS_SLOT_NONE) {
+            fs->new_slot[k] = CS_SLOT_FAILED;
+            slam->counters.landmark_capacity_overflow++;
+            return;
         }
+        fs->new_slot[k] = slot;
+        cs_grid_insert(&fs->grid, slot, mx, my);
+        slam->counters.landmarks_created++;
     }
-    /* Landmark updates from the sampled pose. */
+    cs_lm_t *lm = lm_write(fs, pt, slot);
+    if (lm == NULL) {
+        slam->counters.numeric_failures++;
+        return;
+    }
+    cs_lm_found(p, lm, mx, my, cov, o->tag);
+    fs->hit_mark[slot] = mark;
+}
+
+/* Job 4, landmark updates from the sampled pose x: matched ones move (fixed ones only count), new
+ * ones are founded unless the fixed map explains them; each one touched gets this update's mark. */
+static void update_landmarks(cs_slam_t *slam, cs_particle_t *pt, const cs_pose_t *x, double sin_yaw,
+                             double cos_yaw, const cs_obs_t *obs, uint32_t n_obs, uint32_t mark) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    const cs_params_t *p = &slam->params;
+    const cs_assoc_scratch_t *sc = &fs->scratch;
     for (uint32_t k = 0; k < n_obs; k++) {
         if (sc->fate[k] == CS_OBS_MATCHED) {
             uint32_t slot = sc->assign[k];
@@ -445,57 +518,36 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
                 slam->counters.numeric_failures++;
                 continue;
             }
-            if (!cs_lm_update(p, &x, &obs[k], lm)) {
+            if (!cs_lm_update(p, x, &obs[k], lm)) {
                 slam->counters.numeric_failures++;
             }
             cs_lm_hit(p, lm, obs[k].tag);
             fs->hit_mark[slot] = mark;
             slam->counters.associations++;
-        } else if (sc->fate[k] == CS_OBS_NEW && near_fixed(slam, pt, &x, &obs[k], k)) {
+        } else if (sc->fate[k] == CS_OBS_NEW && near_fixed(slam, pt, x, sin_yaw, cos_yaw, &obs[k], k)) {
             /* Localisation: a detection next to the fixed map is that map's cone seen badly, not a new one. */
             slam->counters.ambiguous_ignored++;
         } else if (sc->fate[k] == CS_OBS_NEW) {
-            uint32_t slot = fs->new_slot[k];
-            if (slot == CS_SLOT_FAILED) {
-                continue;
-            }
-            if (slot == CS_SLOT_NONE) {
-                slot = slot_alloc(fs);
-                if (slot == CS_SLOT_NONE) {
-                    fs->new_slot[k] = CS_SLOT_FAILED;
-                    slam->counters.landmark_capacity_overflow++;
-                    continue;
-                }
-                fs->new_slot[k] = slot;
-                double mx, my, cov[2][2];
-                cs_lm_from_obs(p, &x, &obs[k], &mx, &my, cov);
-                cs_grid_insert(&fs->grid, slot, mx, my);
-                slam->counters.landmarks_created++;
-            }
-            cs_lm_t *lm = lm_write(fs, pt, slot);
-            if (lm == NULL) {
-                slam->counters.numeric_failures++;
-                continue;
-            }
-            double mx, my, cov[2][2];
-            cs_lm_from_obs(p, &x, &obs[k], &mx, &my, cov);
-            cs_lm_found(p, lm, mx, my, cov, obs[k].tag);
-            fs->hit_mark[slot] = mark;
+            found_landmark(slam, pt, x, &obs[k], k, mark);
         } else {
             slam->counters.ambiguous_ignored++;
         }
     }
+}
 
-    /* Life-cycle: landmarks that should have been seen from here and were not. */
-    cs_vis_t vis;
-    cs_vis_init(p, &x, &vis);
+/* Job 5, the life-cycle: landmarks that should have been seen from x and were not (hit_mark !=
+ * mark) count a miss, and go when the life-cycle says so. vis is the frame's visibility test moved
+ * to x. */
+static void check_misses(cs_slam_t *slam, cs_particle_t *pt, const cs_vis_t *vis, uint32_t mark) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    const cs_params_t *p = &slam->params;
     for (uint32_t v = 0; v < fs->n_visible; v++) {
         uint32_t slot = fs->visible[v];
         if (fs->hit_mark[slot] == mark) {
             continue;
         }
         const cs_lm_t *lm = lm_get(fs, pt, slot);
-        if (lm == NULL || (lm->flags & CS_LM_FIXED) || !cs_vis_test(&vis, lm->mx_m, lm->my_m)) {
+        if (lm == NULL || (lm->flags & CS_LM_FIXED) || !cs_vis_test(vis, lm->mx_m, lm->my_m)) {
             continue;
         }
         cs_lm_t *w = lm_write(fs, pt, slot);
@@ -508,6 +560,41 @@ static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_
             gc_enqueue(fs, slot);
         }
     }
+}
+
+/* One particle's FastSLAM 2.0 step: associate, weigh (and refine the proposal), sample the pose,
+ * update the landmarks, check the misses. vis0 is the frame's visibility test (its range and field
+ * of view limits hold for every particle; only the pose part is the particle's). */
+static void update_particle(cs_slam_t *slam, cs_particle_t *pt, const cs_motion_t *mo, const cs_obs_t *obs,
+                            uint32_t n_obs, const cs_vis_t *vis0) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    const cs_assoc_scratch_t *sc = &fs->scratch;
+    cs_fs_view_t v;
+    v.pred = cs_pose_apply(pt->pose, mo);
+    cs_motion_covariance(&slam->params, mo, v.pred.yaw_rad, v.q);
+    cs_sincos(v.pred.yaw_rad, &v.sin_yaw, &v.cos_yaw);
+    v.pred_mark = next_mark(&fs->pred_counter, fs->pred_mark);
+    uint32_t n_pairs = associate(slam, pt, &v, obs, n_obs);
+
+    double mu[3], sig[3][3];
+    double log_w = weigh(slam, pt, &v, obs, n_obs, mu, sig);
+    cs_pose_t x = sample_pose(&slam->rng, mu, sig); /* job 3 */
+    pt->pose = x;
+    pt->log_w += log_w;
+
+    uint32_t mark = next_mark(&fs->mark_counter, fs->hit_mark);
+    /* A landmark an ambiguous observation may have seen is not missed. */
+    for (uint32_t i = 0; i < n_pairs; i++) {
+        if (sc->fate[sc->pairs[i].obs] == CS_OBS_AMBIGUOUS) {
+            fs->hit_mark[sc->pairs[i].slot] = mark; /* every pair is within new_landmark_chi2 */
+        }
+    }
+    cs_vis_t vis = *vis0;
+    vis.x_m = x.x_m;
+    vis.y_m = x.y_m;
+    cs_sincos(x.yaw_rad, &vis.sin_yaw, &vis.cos_yaw);
+    update_landmarks(slam, pt, &x, vis.sin_yaw, vis.cos_yaw, obs, n_obs, mark);
+    check_misses(slam, pt, &vis, mark);
 }
 
 void cs_resample_systematic(const double *w, uint32_t n, double u01, uint32_t *idx) {
@@ -533,13 +620,19 @@ static void resample(cs_slam_t *slam) {
     uint32_t *idx = fs->resample_idx;
     cs_resample_systematic(fs->weights, n, cs_rng_uniform(&slam->rng), idx);
     uint32_t new_best = CS_SLOT_NONE;
+    /* Only the blocks below hi_block are copied: above it every particle's blocks are CS_SLOT_NONE
+     * in both arrays (none ever held a landmark there), so a whole-particle copy would move
+     * CS_BLOCKS_PER_MAP references (1 KiB at 4096 landmarks) to write what is already there. */
+    uint32_t hb = fs->hi_block;
     for (uint32_t i = 0; i < n; i++) {
         uint32_t j = idx[i];
-        dst[i] = src[j];
+        dst[i].pose = src[j].pose;
         dst[i].log_w = 0.0;
-        for (uint32_t b = 0; b < fs->hi_block; b++) {
-            if (dst[i].block[b] != CS_SLOT_NONE) {
-                fs->refcount[dst[i].block[b]]++;
+        for (uint32_t b = 0; b < hb; b++) {
+            uint32_t blk = src[j].block[b];
+            dst[i].block[b] = blk;
+            if (blk != CS_SLOT_NONE) {
+                fs->refcount[blk]++;
             }
         }
         if (j == fs->best && new_best == CS_SLOT_NONE) {
@@ -589,17 +682,15 @@ static void estimate(cs_slam_t *slam) {
     memcpy(e->cov, cov, sizeof cov);
 }
 
-void cs_fs_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *obs, uint32_t n_obs) {
+/* Candidates and the visible set come from the grid once per frame, around the best particle's
+ * predicted pose: the grid holds landmarks where the best particle believes them, so its frame is
+ * the one the grid is consistent with (the weighted mean pose can sit metres away from every
+ * particle's map once particles spread). Each particle then judges them from its own pose. Returns
+ * that pose. */
+static cs_pose_t frame_candidates(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *obs, uint32_t n_obs) {
     cs_fastslam_t *fs = &slam->u.fs;
     const cs_params_t *p = &slam->params;
-    uint32_t n = fs->n_particles;
-    cs_particle_t *pt = live(fs);
-
-    /* Candidates and the visible set come from the grid once per frame, around the best particle's
-     * predicted pose: the grid holds landmarks where the best particle believes them, so its frame is
-     * the one the grid is consistent with (the weighted mean pose can sit metres away from every
-     * particle's map once particles spread). Each particle then judges them from its own pose. */
-    cs_pose_t mean = cs_pose_apply(pt[fs->best].pose, motion);
+    cs_pose_t mean = cs_pose_apply(live(fs)[fs->best].pose, motion);
     double s, c;
     cs_sincos(mean.yaw_rad, &s, &c);
     bool overflow;
@@ -619,9 +710,20 @@ void cs_fs_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *ob
     fs->n_visible = cs_grid_query(&fs->grid, mean.x_m, mean.y_m,
                                   p->obs_max_range_m * p->lm_visible_margin + p->assoc_search_radius_m, fs->visible,
                                   CS_MAX_VISIBLE, &overflow);
+    return mean;
+}
 
+void cs_fs_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *obs, uint32_t n_obs) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    const cs_params_t *p = &slam->params;
+    uint32_t n = fs->n_particles;
+    cs_particle_t *pt = live(fs);
+    cs_pose_t mean = frame_candidates(slam, motion, obs, n_obs);
+
+    cs_vis_t vis0; /* the range and field-of-view limits, once a frame; each particle sets the pose */
+    cs_vis_init(p, &mean, &vis0);
     for (uint32_t i = 0; i < n; i++) {
-        update_particle(slam, &pt[i], motion, obs, n_obs);
+        update_particle(slam, &pt[i], motion, obs, n_obs, &vis0);
     }
 
     /* Normalise the weights (in log space first, so a long run cannot underflow). */

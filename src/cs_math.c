@@ -18,7 +18,6 @@
 #include "cs_math.h"
 
 #include <float.h>
-#include <math.h> /* sqrt() only: correctly rounded by IEEE 754, see cs_sqrt */
 #include <stdint.h>
 #include <string.h>
 
@@ -52,6 +51,8 @@ static double cs_math_from_bits(uint64_t u) {
 
 /* One NaN for every NaN result: x86 and aarch64 disagree on the sign of a generated NaN. */
 static double cs_math_nan(void) { return cs_math_from_bits(UINT64_C(0x7ff8000000000000)); }
+
+double cs_math_canonical_nan(void) { return cs_math_nan(); }
 
 static int cs_math_is_finite(double x) { return (cs_math_bits(x) & CS_EXP_MASK) != CS_EXP_MASK; }
 
@@ -454,6 +455,97 @@ static void cs_math_dd_rsub(double kh, double kl, double *vh, double *vl) {
     cs_math_fast_two_sum(h, e + (kl - *vl), vh, vl);
 }
 
+/*
+ * The prototype of a cheaper atan2 (issue 14; docs/performance.md): plain double arithmetic, no
+ * double-double, for finite a, b > 0 with angle atan(a / b) in [0, pi/2]. One quotient t = min/max,
+ * one more to fold t > tan(pi/8) onto |u| <= tan(pi/8) (atan t = pi/4 + atan((t-1)/(t+1))), and a
+ * 10-coefficient polynomial: atan u = u - u^3 F(u^2), F fitted by weighted least squares on
+ * Chebyshev nodes (numpy, the target from its Taylor series), z in [0, 0.1718], rel. error of the
+ * polynomial 2^-53.3. Every step rounds, so the result is a few ulp off (tests/test_math.c measures
+ * it), not the < 1 ulp of cs_atan2; still only + - * / in a fixed order, so the same bits on every
+ * IEEE 754 machine. Off by default: CS_MATH_FAST_ATAN2=1 makes cs_atan2 use it.
+ */
+static double cs_math_poly_f(double z) {
+    return 0x1.5555555555307p-2 +
+           z * (-0x1.99999999482ddp-3 +
+                z * (0x1.249249052eec0p-3 +
+                     z * (-0x1.c71c65bc7ab22p-4 +
+                          z * (0x1.745bc1d92d58dp-4 +
+                               z * (-0x1.3afc26ebcb2b9p-4 +
+                                    z * (0x1.1004d0fa1541ap-4 +
+                                         z * (-0x1.d25238bc0a9e2p-5 +
+                                              z * (0x1.6512e8788e188p-5 + z * -0x1.5c494948b4755p-6))))))));
+}
+
+#define CS_TAN_PI_8 0x1.a827999fcef32p-2
+
+static double cs_math_atan_pos_fast(double a, double b) {
+    int swap = a > b;
+    double t = swap ? b / a : a / b;
+    double c = 0.0, cl = 0.0;
+    if (t > CS_TAN_PI_8) {
+        t = (t - 1.0) / (t + 1.0);
+        c = PIO4_HI;
+        cl = PIO4_LO;
+    }
+    double z = t * t;
+    double v = c + (t + (cl - t * z * cs_math_poly_f(z)));
+    return swap ? PIO2_HI - v + PIO2_LO : v;
+}
+
+/* Finite, nonzero |y|, |x|: the angle in (0, pi), before the sign of y. */
+static double cs_math_atan2_finite(double ay, double ax, int x_neg) {
+    int swap = ay > ax;
+    double a = swap ? ax : ay;
+    double b = swap ? ay : ax;
+    double t = a / b;
+    double vh, vl;
+    if (t < 0x1p-27) {
+        vh = t; /* atan t rounds to t; t is the correctly rounded a / b (even if subnormal) */
+        vl = 0.0;
+    } else {
+        /* tl = (a - t b) / b via exact t b; scale first so the split cannot overflow and the
+         * error terms cannot underflow (a >= 2^-27 b here). Scaling by 2^+-600 is exact. */
+        if (b > 0x1p500) {
+            a *= 0x1p-600;
+            b *= 0x1p-600;
+        } else if (b < 0x1p-500) {
+            a *= 0x1p600;
+            b *= 0x1p600;
+        }
+        double ph, pl;
+        cs_math_two_prod(t, b, &ph, &pl);
+        double tl = ((a - ph) - pl) / b;
+        cs_math_atan_dd(t, tl, &vh, &vl);
+    }
+    if (swap) {
+        cs_math_dd_rsub(PIO2_HI, PIO2_LO, &vh, &vl);
+    }
+    if (x_neg) {
+        cs_math_dd_rsub(PI_HI, PI_LO, &vh, &vl);
+    }
+    return vh + vl;
+}
+
+/* The fast kernel's angle in (0, pi) for finite, nonzero |y|, |x|, before the sign of y. */
+static double cs_math_atan2_fast_finite(double ay, double ax, int x_neg) {
+    double r = cs_math_atan_pos_fast(ay, ax);
+    return x_neg ? (PI_HI - r) + PI_LO : r;
+}
+
+double cs_atan2_fast(double y, double x) {
+    double ay = cs_math_abs(y), ax = cs_math_abs(x);
+    if (!cs_math_is_finite(ay) || !cs_math_is_finite(ax) || !(ay > 0.0) || !(ax > 0.0)) {
+        return cs_atan2(y, x); /* NaN, zeros, infinities: the special cases, as C99 Annex F has them */
+    }
+    double r = cs_math_atan2_fast_finite(ay, ax, cs_math_sign_bit(x));
+    return cs_math_sign_bit(y) ? -r : r;
+}
+
+#ifndef CS_MATH_FAST_ATAN2
+#define CS_MATH_FAST_ATAN2 0
+#endif
+
 double cs_atan2(double y, double x) {
     if (cs_math_is_nan(x) || cs_math_is_nan(y)) {
         return cs_math_nan();
@@ -475,37 +567,10 @@ double cs_atan2(double y, double x) {
         r = x_neg ? PI_HI : 0.0;
     } else if (ax == 0.0) {
         r = PIO2_HI;
+    } else if (CS_MATH_FAST_ATAN2) {
+        r = cs_math_atan2_fast_finite(ay, ax, x_neg);
     } else {
-        int swap = ay > ax;
-        double a = swap ? ax : ay;
-        double b = swap ? ay : ax;
-        double t = a / b;
-        double vh, vl;
-        if (t < 0x1p-27) {
-            vh = t; /* atan t rounds to t; t is the correctly rounded a / b (even if subnormal) */
-            vl = 0.0;
-        } else {
-            /* tl = (a - t b) / b via exact t b; scale first so the split cannot overflow and the
-             * error terms cannot underflow (a >= 2^-27 b here). Scaling by 2^+-600 is exact. */
-            if (b > 0x1p500) {
-                a *= 0x1p-600;
-                b *= 0x1p-600;
-            } else if (b < 0x1p-500) {
-                a *= 0x1p600;
-                b *= 0x1p600;
-            }
-            double ph, pl;
-            cs_math_two_prod(t, b, &ph, &pl);
-            double tl = ((a - ph) - pl) / b;
-            cs_math_atan_dd(t, tl, &vh, &vl);
-        }
-        if (swap) {
-            cs_math_dd_rsub(PIO2_HI, PIO2_LO, &vh, &vl);
-        }
-        if (x_neg) {
-            cs_math_dd_rsub(PI_HI, PI_LO, &vh, &vl);
-        }
-        r = vh + vl;
+        r = cs_math_atan2_finite(ay, ax, x_neg);
     }
     return y_neg ? -r : r;
 }
@@ -616,18 +681,9 @@ double cs_log(double x) {
     return hh + (hl + ((ml + t) + kd * LN2_LO));
 }
 
-/* ---- sqrt, hypot2, wrap_pi ------------------------------------------------------------------- */
+/* ---- wrap_pi (sqrt and hypot2 are inline in cs_math.h) --------------------------------------- */
 
-double cs_sqrt(double x) {
-    if (cs_math_is_nan(x) || x < 0.0) {
-        return cs_math_nan();
-    }
-    return sqrt(x);
-}
-
-double cs_hypot2(double x, double y) { return cs_sqrt(x * x + y * y); }
-
-double cs_wrap_pi(double a) {
+double cs_wrap_pi_reduce(double a) {
     if (!cs_math_is_finite(a)) {
         return cs_math_nan();
     }

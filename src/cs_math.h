@@ -19,6 +19,8 @@
 #ifndef CONESLAM_CS_MATH_H
 #define CONESLAM_CS_MATH_H
 
+#include <math.h> /* sqrt() only, for the inline cs_sqrt */
+
 /* Nearest doubles to pi, 2 pi, pi/2 (CS_TWO_PI and CS_HALF_PI are exactly 2x and 0.5x CS_PI). */
 #define CS_PI 3.14159265358979323846
 #define CS_TWO_PI 6.28318530717958647692
@@ -37,6 +39,10 @@ void cs_sincos(double x, double *s, double *c);
 
 /* Angle of (x, y) in [-pi, pi], with the C99 Annex F special cases (signed zeros, infinities). */
 double cs_atan2(double y, double x);
+/* The prototype of a cheaper atan2 (plain double, no double-double; a few ulp, measured in
+ * tests/test_math.c), deterministic like the rest. Built with -DCS_MATH_FAST_ATAN2=1, cs_atan2 itself
+ * takes this path for finite nonzero arguments; off by default (docs/performance.md). */
+double cs_atan2_fast(double y, double x);
 
 /* e^x: 0 below about -745.13 (through the subnormals), +inf above about 709.78. */
 double cs_exp(double x);
@@ -47,9 +53,13 @@ double cs_log(double x);
 /*
  * sqrt(x). Calls sqrt(), which is allowed: IEEE 754 requires it correctly rounded, so every
  * conforming machine returns the same bits (it compiles to sqrtsd / fsqrt). Only NaN results are
- * canonicalised here (x86 and aarch64 give sqrt(-1) different NaN sign bits).
+ * canonicalised (x86 and aarch64 give sqrt(-1) different NaN sign bits). Inline: the filters call
+ * it in their innermost loops, and a call there cost more than the square root (docs/performance.md).
  */
-double cs_sqrt(double x);
+double cs_math_canonical_nan(void);
+static inline double cs_sqrt(double x) {
+    return x >= 0.0 ? sqrt(x) : cs_math_canonical_nan(); /* NaN and x < 0 fail the test; -0 gives -0 */
+}
 
 /*
  * a wrapped into (-pi, pi]: the result r satisfies -CS_PI < r <= CS_PI. Exact identity for
@@ -58,12 +68,21 @@ double cs_sqrt(double x);
  * result is +CS_PI instead, which is the same angle to within 2.5e-16 rad. Idempotent.
  * +-inf and NaN give NaN.
  */
-double cs_wrap_pi(double a);
+double cs_wrap_pi_reduce(double a); /* the general case of cs_wrap_pi, |a| > CS_PI or not finite */
+static inline double cs_wrap_pi(double a) {
+    /* Inline fast path for the common case, an angle already in range (NaN fails both tests). */
+    if (a <= CS_PI && a >= -CS_PI) {
+        return a == -CS_PI ? CS_PI : a;
+    }
+    return cs_wrap_pi_reduce(a);
+}
 
 /*
  * sqrt(x*x + y*y), plain: no scaling, so it overflows for |x| or |y| above ~1e154 and loses
  * precision below ~1e-154. Our magnitudes (metres, m/s, radians) are nowhere near either.
  */
-double cs_hypot2(double x, double y);
+static inline double cs_hypot2(double x, double y) {
+    return cs_sqrt(x * x + y * y);
+}
 
 #endif

@@ -22,6 +22,12 @@ cs_add_test(test_calib)
 cs_add_test(test_sync)
 cs_add_test(test_assoc)
 cs_add_test(test_resample)
+# The copy-on-write pool's invariants under resampling every frame (the resampling copies only the
+# blocks below hi_block; docs/performance.md).
+cs_add_test(test_perf_cow)
+target_link_libraries(test_perf_cow PRIVATE cs_scene)
+# The exact symmetry of the motion covariance, which the proposal's arithmetic relies on.
+cs_add_test(test_perf_symmetry)
 cs_add_test(test_slam)
 cs_add_test(test_backend)
 target_link_libraries(test_backend PRIVATE cs_scene)

@@ -186,6 +186,47 @@ static void test_atan2_accuracy(void) {
     check_stats(st, 3);
 }
 
+/* The prototype fast atan2 (off by default): a few ulp is its contract. Measured 2026-12 on x86-64:
+ * see the printed figures; the bar leaves a margin over them. */
+#define FAST_ATAN2_ULP_LIMIT 4.0
+
+static void test_atan2_fast_accuracy(void) {
+    rng_t r = {12};
+    stat_t st[3] = {{"atan2_fast |y|,|x| 1e-300..1e300", 0, 0, 0, 0}, {"atan2_fast unit-scale", 0, 0, 0, 0},
+                    {"atan2_fast near the folds", 0, 0, 0, 0}};
+    for (int i = 0; i < 40000; i++) {
+        double y = rng_logmag(&r, -996, 996);
+        double x = rng_logmag(&r, -996, 996);
+        stat_add(&st[0], ulp_err(cs_atan2_fast(y, x), atan2l((long double)y, (long double)x)), y, x);
+    }
+    for (int i = 0; i < 200000; i++) {
+        double y = rng_uniform(&r, -2.0, 2.0);
+        double x = rng_uniform(&r, -2.0, 2.0);
+        stat_add(&st[1], ulp_err(cs_atan2_fast(y, x), atan2l((long double)y, (long double)x)), y, x);
+    }
+    /* Around t = tan(pi/8) (the fold onto pi/4) and t = 1 (the swap), where rounding steps meet. */
+    for (int i = 0; i < 40000; i++) {
+        double t = (i % 2 ? 0.41421356237309503 : 1.0) * (1.0 + rng_uniform(&r, -1e-3, 1e-3));
+        double x = rng_uniform(&r, 0.1, 100.0) * (i % 4 < 2 ? 1.0 : -1.0);
+        stat_add(&st[2], ulp_err(cs_atan2_fast(t * x, x), atan2l((long double)(t * x), (long double)x)), t * x, x);
+    }
+    for (int i = 0; i < 3; i++) {
+        stat_print(&st[i]);
+        CS_CHECK(st[i].max_ulp < FAST_ATAN2_ULP_LIMIT);
+    }
+    /* The special cases are cs_atan2's, bit for bit. */
+    const double sp[] = {0.0, -0.0, 1.0, -1.0, (double)HUGE_VAL, -(double)HUGE_VAL, (double)NAN, 0x1p-1074, DBL_MAX};
+    for (size_t i = 0; i < sizeof sp / sizeof sp[0]; i++) {
+        for (size_t j = 0; j < sizeof sp / sizeof sp[0]; j++) {
+            double y = sp[i], x = sp[j];
+            int special = y == 0.0 || x == 0.0 || isinf(y) || isinf(x) || isnan(y) || isnan(x);
+            if (special) {
+                CS_CHECK(bits_of(cs_atan2_fast(y, x)) == bits_of(cs_atan2(y, x)));
+            }
+        }
+    }
+}
+
 static void test_exp_log_accuracy(void) {
     rng_t r = {3};
     stat_t st[5] = {{"exp [-745,709]", 0, 0, 0, 0}, {"exp [-1,1]", 0, 0, 0, 0},
@@ -512,7 +553,8 @@ static void test_golden_bits(void) {
     CS_CHECK(h == GOLDEN_HASH);
 }
 
-CS_TEST_MAIN(CS_CASE(test_trig_accuracy), CS_CASE(test_atan2_accuracy), CS_CASE(test_exp_log_accuracy),
+CS_TEST_MAIN(CS_CASE(test_trig_accuracy), CS_CASE(test_atan2_accuracy), CS_CASE(test_atan2_fast_accuracy),
+             CS_CASE(test_exp_log_accuracy),
              CS_CASE(test_wrap_accuracy), CS_CASE(test_trig_special), CS_CASE(test_atan2_special),
              CS_CASE(test_exp_log_special), CS_CASE(test_sqrt_hypot), CS_CASE(test_identities),
              CS_CASE(test_wrap_special), CS_CASE(test_golden_bits))
