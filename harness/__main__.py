@@ -19,8 +19,10 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from harness.node import REPO_ROOT, run_replay
@@ -38,8 +40,9 @@ def demo(argv: list[str]) -> int:
     ap.add_argument("--algorithms", default=",".join(ALGORITHMS))
     args = ap.parse_args(argv)
 
-    from harness import evaluate, plots, record, sim  # heavy imports after argument parsing
     import numpy as np
+
+    from harness import evaluate, plots, record, sim  # heavy imports after argument parsing
 
     run_dir = args.out / "run"
     t0 = time.perf_counter()
@@ -58,10 +61,27 @@ def demo(argv: list[str]) -> int:
         summaries.append((algo, rm))
         print(f"plots and metrics: {out_dir}")
     print("\n===== summary (thesis Table 5.11 beside ours) =====")
-    for algo, rm in summaries:
+    for _algo, rm in summaries:
         header, rows = evaluate.summary_table(rm)
         print(evaluate.text_table(header, rows))
     return 0
+
+
+# Command -> (module, entry point taking the remaining arguments); a module is imported only when its command
+# runs, so `python -m harness evaluate` never loads the simulator, nor `record` matplotlib.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "record": ("harness.record", "main"),
+    "evaluate": ("harness.plots", "evaluate_main"),
+    "suite": ("harness.suite", "main"),
+    "robust": ("harness.robust", "main"),
+    "drift": ("harness.drift", "main"),
+    "trackgen": ("harness.trackgen", "main"),
+    "map-convert": ("harness.mapfile", "main"),
+    "import-bag": ("harness.bags", "import_main"),
+    "export-bag": ("harness.bags", "export_main"),
+    "studio": ("harness.studio.server", "main"),
+    "export-mcap": ("harness.mcap_export", "main"),
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -72,39 +92,13 @@ def main(argv: list[str] | None = None) -> int:
     cmd, rest = argv[0], argv[1:]
     if cmd == "demo":
         return demo(rest)
-    if cmd == "record":
-        from harness import record
-        return record.main(rest)
-    if cmd == "evaluate":
-        from harness import plots
-        return plots.evaluate_main(rest)
-    if cmd == "suite":
-        from harness import suite
-        return suite.main(rest)
-    if cmd == "robust":
-        from harness import robust
-        return robust.main(rest)
-    if cmd == "drift":
-        from harness import drift
-        return drift.main(rest)
-    if cmd == "trackgen":
-        from harness import trackgen
-        return trackgen.main(rest)
-    if cmd == "map-convert":
-        from harness import mapfile
-        return mapfile.main(rest)
-    if cmd in ("import-bag", "export-bag"):
-        from harness import bags
-        return bags.import_main(rest) if cmd == "import-bag" else bags.export_main(rest)
-    if cmd == "studio":
-        from harness.studio import server
-        return server.main(rest)
-    if cmd == "export-mcap":
-        from harness import mcap_export
-        return mcap_export.main(rest)
-    if cmd == "thesis-tracks":
+    if cmd == "thesis-tracks":  # takes no arguments
         from harness import thesis_tracks
         return int(thesis_tracks.main() or 0)
+    if cmd in COMMANDS:
+        module, function = COMMANDS[cmd]
+        entry: Callable[[list[str]], int] = getattr(importlib.import_module(module), function)
+        return entry(rest)
     print(f"unknown command {cmd!r}\n{__doc__}", file=sys.stderr)
     return 2
 

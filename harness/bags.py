@@ -197,7 +197,7 @@ def coneslam_msg_defs(msg_dir: Path = CONESLAM_MSG_DIR) -> dict[str, str]:
 def make_typestore() -> Any:
     """ROS 2 Humble's standard types plus eufs_msgs and coneslam_msgs: what export-bag writes with, and
     what import-bag falls back on for a bag that carries no message definitions (sqlite3 from Humble)."""
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.ROS2_HUMBLE)
     types: dict[str, Any] = {}
@@ -1084,7 +1084,8 @@ class _Msgs:
             header=self.header(t_us, "map"), child_frame_id="base_footprint", pose=self.pose(x, y, yaw, pose_cov),
             twist=self.t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=twist_cov))
 
-    def cone_array(self, t_us: int, frame_id: str, cones: list[tuple[float, float, str, np.ndarray]]) -> Any:
+    def cone_array(self, t_us: int, frame_id: str,
+                   cones: Sequence[tuple[float, float, str, Sequence[float] | np.ndarray]]) -> Any:
         cone_t = self.t["eufs_msgs/msg/ConeWithCovariance"]
         seqs: dict[str, list[Any]] = {f: [] for f in EUFS_CONE_FIELDS.values()}
         for x, y, tag, cov in cones:
@@ -1240,7 +1241,8 @@ def _input_builders(run: RunInputs, msgs: _Msgs, notes: list[str]) -> dict[str, 
         keep = [i for i, tag in enumerate(frame.tags) if tag in EUFS_CONE_FIELDS]
         cov = _cone_covariances(frame.xy_m[keep], sigma_r, sigma_b) if keep else np.zeros((0, 4))
         return msgs.cone_array(frame.stamp_us, "base_footprint",
-                               [(frame.xy_m[i, 0], frame.xy_m[i, 1], frame.tags[i], cov[j]) for j, i in enumerate(keep)])
+                               [(frame.xy_m[i, 0], frame.xy_m[i, 1], frame.tags[i], cov[j])
+                                for j, i in enumerate(keep)])
 
     dropped = sum(1 for f in run.cones for tag in f.tags if tag not in EUFS_CONE_FIELDS)
     if dropped:
@@ -1342,7 +1344,7 @@ def _snapshots(node_out: Path, t_final_us: int) -> Iterator[tuple[int, dict[int,
 def _map_updates(prev: dict[int, Landmark], cur: dict[int, Landmark], tag_code: dict[str, int],
                  flags: dict[str, int]) -> list[tuple[int, float, float, int, int, tuple[float, ...]]]:
     """NEW / UPDATED / REMOVED between two snapshots, as the node's /slam/map_updates reports them."""
-    rows = []
+    rows: list[tuple[int, float, float, int, int, tuple[float, ...]]] = []
     for lid, (tag, x, y, cov) in sorted(cur.items()):
         if lid not in prev:
             rows.append((lid, x, y, tag_code.get(tag, 0), flags["NEW"], cov))
@@ -1370,7 +1372,9 @@ def _status_values(stats: dict[str, Any], mode_replay: int, backend_modes: dict[
             d = d.get(k, {}) if isinstance(d, dict) else {}
         return d if isinstance(d, (int, float)) else 0
 
-    lat = lambda k: int(round(g("latency_us", k)))  # noqa: E731 - a local shorthand
+    def lat(k: str) -> int:
+        return int(round(g("latency_us", k)))
+
     return {"mode": mode_replay, "algorithm": str(stats.get("algorithm", "")), "cones_in_map": g("map_landmarks"),
             "latency_count": g("latency_us", "count"), "latency_median_us": lat("median"),
             "latency_p99_us": lat("p99"), "latency_max_us": lat("max"), "can_frames": g("can", "frames"),
@@ -1416,8 +1420,10 @@ def _output_streams(node_out: Path, msgs: _Msgs, notes: list[str],
     (stats.json); adds their message builders to `builders`. Map snapshots are read while the bag is
     written (two at a time), so a long run's timeline is never all in memory."""
     path = node_out / "poses.csv"
-    poses = [(parse_seconds_us(c[0], f"{path}:{n}"), *(_num(v, f"{path}:{n}") for v in c[1:4]))
-             for n, c in _csv_rows(path, ("t", "x", "y", "yaw"))]
+    poses: list[tuple[int, float, float, float]] = []
+    for n, c in _csv_rows(path, ("t", "x", "y", "yaw")):
+        where = f"{path}:{n}"
+        poses.append((parse_seconds_us(c[0], where), _num(c[1], where), _num(c[2], where), _num(c[3], where)))
     t_final = max(max((p[0] for p in poses), default=0), _last_timeline_us(node_out))
     _final_map(node_out)  # a broken map.csv fails here, before anything is written
     builders.update({"pose": lambda p: msgs.odometry(p[0], p[1], p[2], p[3], None, UNKNOWN_VAR),
@@ -1471,7 +1477,8 @@ def _start_items(run: RunInputs, msgs: _Msgs, notes: list[str]) -> list[Iterator
     t0 = min(firsts, default=0)
     if run.track is None:
         return []
-    cones = [(float(x), float(y), tag, (0.0, 0.0, 0.0, 0.0)) for (x, y), tag in zip(run.track.cones_xy_m, run.track.tags)]
+    cones = [(float(x), float(y), tag, (0.0, 0.0, 0.0, 0.0))
+             for (x, y), tag in zip(run.track.cones_xy_m, run.track.tags)]
     out = [_sorted_stream("track", 0, [(t0, msgs.cone_array(t0, "map", cones))])]
     if run.track.meta.get("car_start_inferred"):
         notes.append("track.csv has no car_start: no /initialpose (the replay starts at the origin)")

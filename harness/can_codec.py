@@ -102,6 +102,14 @@ def _unit_factor(table: dict[str, float], signal: cantools.database.can.Signal, 
     return table[unit]
 
 
+def load_dbc(path: Path) -> cantools.database.can.Database:
+    """A DBC file as a CAN database (cantools.database.load_file also reads diagnostics databases)."""
+    db = cantools.database.load_file(str(path))
+    if not isinstance(db, cantools.database.can.Database):
+        raise CanCodecError(f"{path}: not a CAN database (DBC), got {type(db).__name__}")
+    return db
+
+
 @dataclass
 class CanCodec:
     """Encode SI samples into `can.Message`s and decode them back, with cantools and the DBCs."""
@@ -113,8 +121,8 @@ class CanCodec:
     clip_counts: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self._vcu_db = cantools.database.load_file(str(self.vcu_dbc_path))
-        self._imu_db = cantools.database.load_file(str(self.imu_dbc_path)) if self.imu_dbc_path else None
+        self._vcu_db = load_dbc(self.vcu_dbc_path)
+        self._imu_db = load_dbc(self.imu_dbc_path) if self.imu_dbc_path else None
         m = self.mapping
         self.speeds_msg = self._vcu_db.get_message_by_name(m.speeds_message)
         self.steer_msg = self._vcu_db.get_message_by_name(m.steer_message)
@@ -242,22 +250,30 @@ class CanCodec:
         msg = self._by_id.get(message.arbitration_id)
         if msg is None:
             return None
-        values = msg.decode(bytes(message.data), decode_choices=False, scaling=True)
+        decoded = msg.decode(bytes(message.data), decode_choices=False, scaling=True)
+        if not isinstance(decoded, dict):  # a container message: none in our DBCs
+            return None
+
+        def value(name: str) -> float:
+            v = decoded[name]
+            if not isinstance(v, (int, float)):  # decode_choices=False: numbers only
+                raise TypeError(f"{msg.name}.{name}: decoded {v!r}, not a number")
+            return float(v)
         stamp_us = stamp_s_to_us(message.timestamp)
         m = self.mapping
         if msg is self.speeds_msg:
-            fl, fr, rl, rr = (float(values[s]) * f for s, f in zip(m.speeds_signals, self._wheel_factor))
+            fl, fr, rl, rr = (value(s) * f for s, f in zip(m.speeds_signals, self._wheel_factor))
             return WheelSpeedsSample(stamp_us, fl, fr, rl, rr)
         if msg is self.steer_msg:
-            angle_max = (float(values[m.steer_angle_max_signal]) * self._angle_factor
+            angle_max = (value(m.steer_angle_max_signal) * self._angle_factor
                          if m.steer_angle_max_signal else None)
-            angle_req = (float(values[m.steer_angle_request_signal]) * self._angle_factor
+            angle_req = (value(m.steer_angle_request_signal) * self._angle_factor
                          if m.steer_angle_request_signal else None)
-            return SteerSample(stamp_us, float(values[m.steer_angle_signal]) * self._angle_factor, angle_max,
+            return SteerSample(stamp_us, value(m.steer_angle_signal) * self._angle_factor, angle_max,
                                angle_req)
-        accel_long = float(values[m.accel_long_signal]) * self._accel_factor if m.accel_long_signal else None
-        accel_lat = float(values[m.accel_lat_signal]) * self._accel_factor if m.accel_lat_signal else None
-        return DynamicsSample(stamp_us, float(values[m.yaw_rate_signal]) * self._rate_factor, accel_long, accel_lat)
+        accel_long = value(m.accel_long_signal) * self._accel_factor if m.accel_long_signal else None
+        accel_lat = value(m.accel_lat_signal) * self._accel_factor if m.accel_lat_signal else None
+        return DynamicsSample(stamp_us, value(m.yaw_rate_signal) * self._rate_factor, accel_long, accel_lat)
 
     # --- helpers ---------------------------------------------------------------------------------------
     def _by_name(self, name: str) -> cantools.database.can.Message:

@@ -15,7 +15,8 @@ import sys
 
 
 def restrictions() -> list[str]:
-    from numpy.core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    # numpy's private C module: no stubs, and none to be had.
+    from numpy.core._multiarray_umath import __cpu_dispatch__, __cpu_features__  # type: ignore[import-not-found]
 
     have = [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
     if not have:

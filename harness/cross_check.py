@@ -77,7 +77,7 @@ def check_deb(deb: Path) -> int:
     print(info)
     print(files)
     problems = []
-    fields = {k.strip(): v.strip() for k, _, v in (l.partition(":") for l in info.splitlines()) if _}
+    fields = {k.strip(): v.strip() for k, _, v in (ln.partition(":") for ln in info.splitlines()) if _}
     if fields.get("Architecture") != "arm64":
         problems.append(f"Architecture is {fields.get('Architecture')!r}, not arm64")
     if fields.get("Package") != "coneslam":

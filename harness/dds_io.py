@@ -69,7 +69,8 @@ def cones_message(stamp_us: int, cones: Iterable[tuple[float, float, str]], fram
             raise ValueError(f"unknown cone tag {tag!r}; expected one of {sorted(dt.CONE_FIELDS)}")
         getattr(msg, field_name).append(
             dt.ConeWithCovariance(point=dt.Point(x=float(x), y=float(y), z=0.0),
-                                  covariance=[variance_m2, 0.0, 0.0, variance_m2]))
+                                  # an IDL array field holds a list (mypy reads its type as cyclonedds's `array`)
+                                  covariance=[variance_m2, 0.0, 0.0, variance_m2]))  # type: ignore[arg-type]
     return msg
 
 
@@ -143,7 +144,8 @@ class DdsPeer:
             if not pending:
                 return time.monotonic() - t0
             if time.monotonic() - t0 > timeout_s:
-                raise TimeoutError(f"DDS domain {self.domain_id}: not matched after {timeout_s} s: {', '.join(pending)}")
+                raise TimeoutError(f"DDS domain {self.domain_id}: not matched after {timeout_s} s: "
+                                   f"{', '.join(pending)}")
             time.sleep(0.01)
 
     def publish(self, msg: dt.ConeArrayWithCovariance) -> None:

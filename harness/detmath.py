@@ -156,13 +156,13 @@ def arctan(x: Any) -> Any:
         r = _PIO2 - _atan_unit_float(1.0 / ax) if ax > 1.0 else _atan_unit_float(ax)
         return math.copysign(r, float(x))
     a, scalar = _as_array(x)
-    ax = np.abs(a)
-    inv = ax > 1.0
+    a_abs = np.abs(a)
+    inv = a_abs > 1.0
     with np.errstate(divide="ignore"):
-        t = np.where(inv, 1.0 / np.where(inv, ax, 1.0), ax)
-    r = _atan_unit(t)
-    r = np.where(inv, _PIO2 - r, r)
-    return _out(np.copysign(r, a), scalar)
+        t = np.where(inv, 1.0 / np.where(inv, a_abs, 1.0), a_abs)
+    ra = _atan_unit(t)
+    ra = np.where(inv, _PIO2 - ra, ra)
+    return _out(np.copysign(ra, a), scalar)
 
 
 def arctan2(y: Any, x: Any) -> Any:
@@ -181,16 +181,16 @@ def arctan2(y: Any, x: Any) -> Any:
     ya, ys = _as_array(y)
     xa, xs = _as_array(x)
     ya, xa = np.broadcast_arrays(ya, xa)
-    ay, ax = np.abs(ya), np.abs(xa)
-    swap = ay > ax
-    num = np.where(swap, ax, ay)
-    den = np.where(swap, ay, ax)
+    ay_a, ax_a = np.abs(ya), np.abs(xa)
+    swap_a = ay_a > ax_a
+    num_a = np.where(swap_a, ax_a, ay_a)
+    den_a = np.where(swap_a, ay_a, ax_a)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(den > 0.0, num / np.where(den > 0.0, den, 1.0), 0.0)
-    r = _atan_unit(t)
-    r = np.where(swap, _PIO2 - r, r)
-    r = np.where(np.signbit(xa), _PI - r, r)
-    return _out(np.copysign(r, ya), ys and xs)
+        t = np.where(den_a > 0.0, num_a / np.where(den_a > 0.0, den_a, 1.0), 0.0)
+    ra = _atan_unit(t)
+    ra = np.where(swap_a, _PIO2 - ra, ra)
+    ra = np.where(np.signbit(xa), _PI - ra, ra)
+    return _out(np.copysign(ra, ya), ys and xs)
 
 
 def hypot(x: Any, y: Any) -> Any:
@@ -199,3 +199,15 @@ def hypot(x: Any, y: Any) -> Any:
     xa, xs = _as_array(x)
     ya, ys = _as_array(y)
     return _out(np.sqrt(xa * xa + ya * ya), xs and ys)
+
+
+def wrap_angle_rad(a: Any, upper_closed: bool = False) -> np.ndarray:
+    """Angles wrapped to [-pi, pi), or with ``upper_closed`` to (-pi, pi] (the simulator's truth yaw).
+
+    Only +, - and a floating-point remainder, all correctly rounded, so the same bits everywhere. The
+    (-pi, pi] form is the mirror image -wrap(-a), bit for bit ``pi - mod(pi - a, 2 pi)``; the + 0.0 turns
+    the -0.0 a yaw of 0 would give back into +0.0.
+    """
+    if upper_closed:
+        return -wrap_angle_rad(-np.asarray(a, dtype=np.float64)) + 0.0
+    return (np.asarray(a, dtype=np.float64) + math.pi) % (2.0 * math.pi) - math.pi

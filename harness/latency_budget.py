@@ -107,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"latency budget {budget:.0f} us (from {args.config})")
     rows = measure([by_name[n] for n in args.runs.split(",")], args.out, args.algorithms.split(","), args.config)
     print(f"{'run':<10} {'algorithm':<10} {'frames':>6} {'median_us':>9} {'p99_us':>8} {'max_us':>8} {'margin':>7} "
-          f"{'closing':>7} {'closing_max_us':>14} {'solving':>7} {'solving_max_us':>14} {'closures':>8} {'adoptions':>9}")
+          f"{'closing':>7} {'closing_max_us':>14} {'solving':>7} {'solving_max_us':>14} {'closures':>8} "
+          f"{'adoptions':>9}")
     for f in rows:
         print(f"{f.run:<10} {f.algorithm:<10} {f.frames:>6} {f.median_us:>9.1f} {f.p99_us:>8.1f} {f.max_us:>8.1f} "
               f"{budget / max(f.max_us, 1e-9):>6.1f}x {f.closing_frames:>7} {f.closing_max_us:>14.1f} "

@@ -145,13 +145,15 @@ def read_mapfile(path: str | Path) -> MapFile:
     closures = _uint(path, pos + 1, "closures", key("closures"))
     adoptions = _uint(path, pos + 1, "adoptions", key("adoptions"))
     pose_text, cov_text = key("pose"), key("pose_cov")
-    pose = pose_cov = None
+    pose: tuple[float, float, float] | None = None
+    pose_cov: tuple[float, ...] | None = None
     if pose_text != "none":
         f = pose_text.split(" ")
         g = cov_text.split(" ")
         if len(f) != 3 or len(g) != 6:
             raise MapFileError(f"{path}:{pos}: pose: expected 3 numbers and pose_cov 6")
-        pose = tuple(_num(path, pos - 1, "pose", v) for v in f)
+        px, py, pyaw = (_num(path, pos - 1, "pose", v) for v in f)
+        pose = (px, py, pyaw)
         pose_cov = tuple(_num(path, pos, "pose_cov", v) for v in g)
     elif cov_text != "none":
         raise MapFileError(f"{path}:{pos}: pose_cov must be none when pose is none")

@@ -10,10 +10,10 @@ draws them without a plugin:
 | /track/cones | foxglove.SceneUpdate | track.csv: the true cones, once, frame "map" |
 | /tf | foxglove.FrameTransform | truth.csv (map -> base_footprint_truth) and poses.csv (map -> base_footprint) |
 | /truth/pose | foxglove.PoseInFrame | truth.csv, frame "map" |
-| /detections | foxglove.SceneUpdate | cones.jsonl: each frame in base_footprint_truth, at its capture stamp (log time: delivery) |
+| /detections | foxglove.SceneUpdate | cones.jsonl, in base_footprint_truth, at capture stamp (log time: delivery) |
 | /slam/pose | foxglove.PoseInFrame | poses.csv |
 | /slam/map | foxglove.SceneUpdate | map_timeline.csv's snapshots, then map.csv at the last pose |
-| /slam/status | coneslam.Status | per pose: position and yaw error against truth, map size, fault bits (plot-friendly numbers) |
+| /slam/status | coneslam.Status | per pose: position and yaw error against truth, map size, fault bits |
 | /slam/events | foxglove.Log | events.csv (mode changes, closures) |
 
 Node outputs come from --node-out (default: the first of RUN/slam_fastslam2, RUN/slam_ekf, RUN/fastslam2,
@@ -34,6 +34,7 @@ import numpy as np
 
 from harness import evaluate as ev
 from harness import record
+from harness.track import load_eufs_csv
 
 CONE_RGBA = {"blue": (0.12, 0.37, 0.84, 1.0), "yellow": (0.9, 0.76, 0.0, 1.0), "orange": (1.0, 0.5, 0.05, 1.0),
              "big_orange": (0.85, 0.29, 0.0, 1.0), "unknown": (0.5, 0.5, 0.5, 1.0)}
@@ -130,7 +131,7 @@ def messages(run_dir: Path, node_out: Path | None) -> Iterable[tuple[str, int, i
     track_path = run_dir / "track.csv"
     if not track_path.exists():
         raise ExportError(f"{run_dir}: not a run directory (no track.csv)")
-    track = record.load_eufs_csv(track_path)
+    track = load_eufs_csv(track_path)
     truth = record.load_truth_csv(run_dir / "truth.csv")
     frames = record.load_cones_jsonl(run_dir / "cones.jsonl") if (run_dir / "cones.jsonl").exists() else []
     t0 = int(truth.t_us[0]) if len(truth.t_us) else 0
@@ -141,10 +142,10 @@ def messages(run_dir: Path, node_out: Path | None) -> Iterable[tuple[str, int, i
         yield "/truth/pose", t, t, {"timestamp": _time(t), "frame_id": "map", "pose": _pose(x, y, yaw)}
         yield "/tf", t, t, {"timestamp": _time(t), "parent_frame_id": "map", "child_frame_id": "base_footprint_truth",
                             "translation": {"x": x, "y": y, "z": 0.0}, "rotation": _quat(yaw)}
-    for f in frames:
-        rx = f.rx_us if f.rx_us is not None else f.stamp_us
-        yield "/detections", rx, f.stamp_us, scene_update(f.stamp_us, "base_footprint_truth", "detections", f.xy_m,
-                                                          f.tags)
+    for fr in frames:
+        rx = fr.rx_us if fr.rx_us is not None else fr.stamp_us
+        yield "/detections", rx, fr.stamp_us, scene_update(fr.stamp_us, "base_footprint_truth", "detections",
+                                                           fr.xy_m, fr.tags)
     if node_out is None:
         return
     poses = ev.load_poses_csv(node_out / "poses.csv")
@@ -207,7 +208,8 @@ def export_mcap(run_dir: str | Path, out_path: str | Path, node_out: str | Path 
     with out_path.open("wb") as f:
         writer = Writer(f, compression=CompressionType.ZSTD)
         writer.start(profile="", library="coneslam harness")
-        schema_ids = {name: writer.register_schema(name, "jsonschema", json.dumps(s).encode()) for name, s in SCHEMAS.items()}
+        schema_ids = {name: writer.register_schema(name, "jsonschema", json.dumps(s).encode())
+                      for name, s in SCHEMAS.items()}
         channels: dict[str, int] = {}
         for topic, log_us, pub_us, msg in items:
             if topic not in channels:
@@ -215,7 +217,7 @@ def export_mcap(run_dir: str | Path, out_path: str | Path, node_out: str | Path 
             writer.add_message(channels[topic], log_time=log_us * 1000, data=json.dumps(msg).encode(),
                                publish_time=pub_us * 1000, sequence=counts.get(topic, 0))
             counts[topic] = counts.get(topic, 0) + 1
-        writer.finish()
+        writer.finish()  # type: ignore[no-untyped-call]  # mcap 1.6's Writer.finish has no annotations
     return counts
 
 
@@ -223,7 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m harness export-mcap", description=__doc__.split("\n")[0])
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("out", type=Path, nargs="?", default=None, help="default RUN_DIR/run.mcap")
-    ap.add_argument("--node-out", type=Path, default=None, help="the node's output directory (default: found beside the run)")
+    ap.add_argument("--node-out", type=Path, default=None,
+                    help="the node's output directory (default: found beside the run)")
     args = ap.parse_args(argv)
     out = args.out if args.out is not None else args.run_dir / "run.mcap"
     try:

@@ -105,7 +105,8 @@ class _Odom:
                 return None
             has_yaw = self.use_yaw_rate and self.have_yaw and stamp_us - self.yaw_us <= YAW_MAX_AGE_US
             speeds = " ".join(repr(float(v) * RPM_TO_RADPS) for v in w)
-            return f"O {stamp_us} {speeds} {self.steer_rad!r} {1 if has_yaw else 0} {self.yaw_radps if has_yaw else 0.0!r}"
+            yaw = self.yaw_radps if has_yaw else 0.0
+            return f"O {stamp_us} {speeds} {self.steer_rad!r} {1 if has_yaw else 0} {yaw!r}"
         return None
 
 
@@ -259,7 +260,8 @@ TABLE_HEAD = ("| case | frames | mean NEES | median NEES | % frames > chi2(3) 95
               "map | numeric failures | = node |\n|---|---|---|---|---|---|---|---|---|---|")
 
 
-def figures(case: str, run: ProbeRun, truth: np.ndarray, node_match: str = "-", skip_s: float = 1.0) -> tuple[NeesFigures, np.ndarray]:
+def figures(case: str, run: ProbeRun, truth: np.ndarray, node_match: str = "-",
+            skip_s: float = 1.0) -> tuple[NeesFigures, np.ndarray]:
     """The run's figures over the frames after the first skip_s (the pose starts known exactly: P = 0)."""
     v = nees(run.pose, run.cov, truth)
     t = (run.stamp_us - run.stamp_us[0]) * 1e-6
@@ -278,9 +280,11 @@ def node_matches(node: Path, run_dir: Path, out_dir: Path, run: ProbeRun, config
     from harness import evaluate
     from harness.node import run_replay
 
-    run_replay(run_dir, out_dir, algorithm="ekf", seed=seed, config=config, node=node, extra_args=["--timeline-period", "0"])
+    run_replay(run_dir, out_dir, algorithm="ekf", seed=seed, config=config, node=node,
+               extra_args=["--timeline-period", "0"])
     p = evaluate.load_poses_csv(out_dir / "poses.csv")
-    ok = len(p) == len(run.pose) and np.array_equal(p.xy_m, run.pose[:, :2]) and np.array_equal(p.yaw_rad, run.pose[:, 2])
+    ok = (len(p) == len(run.pose) and np.array_equal(p.xy_m, run.pose[:, :2])
+          and np.array_equal(p.yaw_rad, run.pose[:, 2]))
     return "yes" if ok else "NO"
 
 

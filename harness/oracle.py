@@ -50,6 +50,7 @@ from harness.evaluate import (
     evaluate_cones,
     interpolate_truth,
 )
+from harness.record import jsonl_objects
 from harness.track import Track
 
 CONES_JSONL = "cones.jsonl"
@@ -97,20 +98,8 @@ class Detections:
 
 
 def _jsonl_objects(path: Path) -> list[tuple[int, dict[str, Any]]]:
-    """(line number, object) for each non-blank line; a line that is not a JSON object is an error."""
-    out = []
-    with path.open() as f:
-        for lineno, line in enumerate(f, start=1):
-            if not line.strip():
-                continue
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise EvaluationError(f"{path}:{lineno}: not JSON: {e}") from None
-            if not isinstance(obj, dict):
-                raise EvaluationError(f"{path}:{lineno}: expected a JSON object, got {type(obj).__name__}")
-            out.append((lineno, obj))
-    return out
+    """harness.record's JSON-lines reader, its errors as the evaluator's."""
+    return jsonl_objects(path, error=EvaluationError)
 
 
 def _finite_float(path: Path, lineno: int, what: str, v: Any) -> float:
@@ -122,7 +111,11 @@ def _finite_float(path: Path, lineno: int, what: str, v: Any) -> float:
 def load_detections(path: str | Path) -> Detections:
     """cones.jsonl (docs/formats.md): ``{"t": capture stamp s, "cones": [{"x", "y", "tag"}, ...]}`` a line."""
     path = Path(path)
-    frame_t, frame_line, frame_idx, xy, tags = [], [], [], [], []
+    frame_t: list[float] = []
+    frame_line: list[int] = []
+    frame_idx: list[int] = []
+    xy: list[tuple[float, float]] = []
+    tags: list[str] = []
     for lineno, obj in _jsonl_objects(path):
         t = _finite_float(path, lineno, "t", obj.get("t"))
         cones = obj.get("cones")

@@ -16,7 +16,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.artist import Artist  # noqa: E402
 from matplotlib.collections import PatchCollection  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
@@ -36,6 +38,14 @@ CLASS_COLOURS = {
 }
 CLASS_MARKER_SIZE = {"blue": 18, "yellow": 18, "orange": 14, "big_orange": 40, "unknown": 18}
 DPI = 130
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    """The end of every picture here: lay the figure out, write it to ``path`` (PNG at DPI), close it."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
 
 
 def _figsize_for(xy: np.ndarray, width_in: float = 12.0) -> tuple[float, float]:
@@ -88,7 +98,7 @@ def plot_map(track: Track, est: ConeMap, est_for_true: np.ndarray, true_for_est:
     if missed.any():
         ax.scatter(track.cones_xy_m[missed, 0], track.cones_xy_m[missed, 1], s=160, facecolors="none",
                    edgecolors="black", linewidths=1.4, linestyle=":", zorder=7)
-    handles = [
+    handles: list[Artist] = [
         Line2D([], [], ls="", marker="o", color="grey", label="true cone"),
         Line2D([], [], ls="", marker="x", color="grey", label="estimate"),
         Line2D([], [], ls="", marker="o", markersize=11, markerfacecolor="#2ecc71", alpha=0.4,
@@ -110,10 +120,7 @@ def plot_map(track: Track, est: ConeMap, est_for_true: np.ndarray, true_for_est:
     ax.set_ylabel("y [m]")
     ax.grid(True, lw=0.3, alpha=0.5)
     ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_errors(series: PoseErrorSeries | None, live: LiveMapSeries | None, path: str | Path,
@@ -125,8 +132,8 @@ def plot_errors(series: PoseErrorSeries | None, live: LiveMapSeries | None, path
     path = Path(path)
     fig, axes = plt.subplots(panels, 1, figsize=(10, 2.4 * panels + 0.6), sharex=True, squeeze=False)
     axes = axes[:, 0]
-    t0 = min([a[0] for a in ((series.t_s if series is not None else []), (live.t_s if live is not None else []))
-              if len(a)])
+    starts = [s.t_s[0] for s in (series, live) if s is not None and len(s.t_s)]
+    t0 = min(starts)
     i = 0
     if series is not None and len(series.t_s):
         t = series.t_s - t0
@@ -148,10 +155,7 @@ def plot_errors(series: PoseErrorSeries | None, live: LiveMapSeries | None, path
         ax.grid(True, lw=0.3, alpha=0.5)
     axes[-1].set_xlabel("time since first pose [s]")
     axes[0].set_title(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_latency(latency: LatencyMetrics, path: str | Path, title: str = "") -> Path | None:
@@ -176,19 +180,13 @@ def plot_latency(latency: LatencyMetrics, path: str | Path, title: str = "") -> 
         ax.set_title((title + "\n" if title else "") + "stats.json carries no histogram: summary figures only",
                      fontsize=10)
         ax.set_xlabel("update latency [µs]")
-        fig.tight_layout()
-        fig.savefig(path, dpi=DPI)
-        plt.close(fig)
-        return path
+        return _save(fig, path)
     for n, v, c in marks:
         ax.axvline(v, color=c, lw=1.2, ls="--", label=f"{n} {v:.0f} µs")
     ax.set_xlabel("update latency [µs]")
     ax.legend(fontsize=8)
     ax.set_title(title + (f" (n = {latency.count})" if latency.count is not None else ""), fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_run(rm: RunMetrics, track: Track, est: ConeMap, truth: PoseSeries | None, poses: PoseSeries | None,
@@ -288,10 +286,7 @@ def plot_suite_summary(groups: Sequence[dict[str, Any]], path: str | Path, title
     axes[-1, 0].set_xticks(range(len(tracks)))
     axes[-1, 0].set_xticklabels(tracks)
     axes[0, 0].set_title(title or "suite: bar = mean over seeds, whisker = worst seed, diamond = thesis", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _finite_or_nan(v: Any) -> float:
@@ -332,10 +327,7 @@ def plot_error_over_distance(curves: dict[str, list[tuple[str, np.ndarray, np.nd
     for ax in axes[-1]:
         ax.set_xlabel("true distance driven [m]")
     fig.suptitle(title or "pose error over distance, one line per run", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_drift_before_after(groups: dict[str, dict[str, np.ndarray]], trans_bar_pct: float, yaw_bar_deg_per_100m: float,
@@ -370,10 +362,7 @@ def plot_drift_before_after(groups: dict[str, dict[str, np.ndarray]], trans_bar_
         ax.grid(True, axis="y", lw=0.3, alpha=0.5)
         ax.legend(fontsize=8)
     fig.suptitle(title or "dead-reckoning drift per segment (whiskers: min/max)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_first_lap_scatter(points: dict[str, tuple[np.ndarray, np.ndarray]], bar_pct: float, bar_ratio: float,
@@ -403,7 +392,4 @@ def plot_first_lap_scatter(points: dict[str, tuple[np.ndarray, np.ndarray]], bar
     ax.grid(True, which="both", lw=0.3, alpha=0.5)
     ax.legend(fontsize=8)
     ax.set_title(title or "first-lap end error: SLAM vs dead reckoning (bar: below both red lines)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

@@ -1,4 +1,5 @@
-"""Recorded runs (docs/formats.md, "Run directory"): write a simulated run directory, and read one back on the harness side.
+"""Recorded runs (docs/formats.md, "Run directory"): write a simulated run directory, and read one back on the
+harness side.
 
     python -m harness.record --track tracks/X.csv --seed N --out runs/X_sN [--perception-hz 15 ...]
     python -m harness.record --track tracks/X.csv --seed N --out runs/X_sN --randomise
@@ -37,7 +38,7 @@ import numpy as np
 
 from . import __version__
 from . import track as track_module
-from .can_codec import (CanCodec, DynamicsSample, SteerSample, WheelSpeedsSample, stamp_s_to_us)
+from .can_codec import CanCodec, DynamicsSample, SteerSample, WheelSpeedsSample, stamp_s_to_us
 from .car_errors import calibration_record
 from .sim import SimConfig, SimResult, Truth, randomised_config, simulate
 from .track import Track, load_eufs_csv, save_eufs_csv
@@ -238,24 +239,40 @@ class RecordedRun:
         return dict(self.meta.get("vehicle", {}))
 
 
-def load_cones_jsonl(path: Path) -> list[LoadedConeFrame]:
-    frames: list[LoadedConeFrame] = []
+def jsonl_objects(path: Path, error: type[ValueError] = RunError) -> list[tuple[int, dict[str, Any]]]:
+    """(line number, object) for each non-blank line of a JSON-lines file (cones.jsonl, cones_truth.jsonl);
+    a line that is not a JSON object raises ``error`` naming the file and line. The one reader of these
+    files: the loaders below and the oracle's stricter ones (harness.oracle, with EvaluationError) parse
+    the fields."""
+    out = []
     with path.open() as f:
         for lineno, line in enumerate(f, start=1):
             if not line.strip():
                 continue
             try:
                 obj = json.loads(line)
-                t = float(obj["t"])
-                cones = obj["cones"]
-                xy = np.array([[float(c["x"]), float(c["y"])] for c in cones], dtype=float).reshape(-1, 2)
-                tags = [str(c["tag"]) for c in cones]
-                rx = stamp_s_to_us(float(obj["t_rx"])) if "t_rx" in obj else None
-            except (ValueError, KeyError, TypeError) as e:
-                raise RunError(f"{path}:{lineno}: bad cone frame: {e!r}") from None
-            if not math.isfinite(t) or not np.all(np.isfinite(xy)):
-                raise RunError(f"{path}:{lineno}: non-finite value")
-            frames.append(LoadedConeFrame(stamp_s_to_us(t), xy, tags, rx))
+            except json.JSONDecodeError as e:
+                raise error(f"{path}:{lineno}: not JSON: {e}") from None
+            if not isinstance(obj, dict):
+                raise error(f"{path}:{lineno}: expected a JSON object, got {type(obj).__name__}")
+            out.append((lineno, obj))
+    return out
+
+
+def load_cones_jsonl(path: Path) -> list[LoadedConeFrame]:
+    frames: list[LoadedConeFrame] = []
+    for lineno, obj in jsonl_objects(path):
+        try:
+            t = float(obj["t"])
+            cones = obj["cones"]
+            xy = np.array([[float(c["x"]), float(c["y"])] for c in cones], dtype=float).reshape(-1, 2)
+            tags = [str(c["tag"]) for c in cones]
+            rx = stamp_s_to_us(float(obj["t_rx"])) if "t_rx" in obj else None
+        except (ValueError, KeyError, TypeError) as e:
+            raise RunError(f"{path}:{lineno}: bad cone frame: {e!r}") from None
+        if not math.isfinite(t) or not np.all(np.isfinite(xy)):
+            raise RunError(f"{path}:{lineno}: non-finite value")
+        frames.append(LoadedConeFrame(stamp_s_to_us(t), xy, tags, rx))
     return frames
 
 
@@ -263,19 +280,15 @@ def load_cones_truth(path: str | Path) -> list[ConeTruthFrame]:
     """Read cones_truth.jsonl (one ConeTruthFrame a line, in cones.jsonl's order)."""
     path = Path(path)
     frames: list[ConeTruthFrame] = []
-    with path.open() as f:
-        for lineno, line in enumerate(f, start=1):
-            if not line.strip():
-                continue
-            try:
-                obj = json.loads(line)
-                t = float(obj["t"])
-                truth = np.array([int(i) for i in obj["truth"]], dtype=np.int64)
-            except (ValueError, KeyError, TypeError) as e:
-                raise RunError(f"{path}:{lineno}: bad cone truth line: {e!r}") from None
-            if not math.isfinite(t):
-                raise RunError(f"{path}:{lineno}: non-finite value")
-            frames.append(ConeTruthFrame(stamp_s_to_us(t), truth))
+    for lineno, obj in jsonl_objects(path):
+        try:
+            t = float(obj["t"])
+            truth = np.array([int(i) for i in obj["truth"]], dtype=np.int64)
+        except (ValueError, KeyError, TypeError) as e:
+            raise RunError(f"{path}:{lineno}: bad cone truth line: {e!r}") from None
+        if not math.isfinite(t):
+            raise RunError(f"{path}:{lineno}: non-finite value")
+        frames.append(ConeTruthFrame(stamp_s_to_us(t), truth))
     return frames
 
 
@@ -367,16 +380,16 @@ def randomise_config(cfg: SimConfig, args: argparse.Namespace) -> SimConfig:
     explicitly on the command line replace the drawn ones, so a sweep over one of them stays possible."""
     cfg = randomised_config(cfg.seed, cfg)
     assert cfg.car_errors is not None
-    overrides: dict[str, float] = {}
+    car = cfg.car_errors
     if args.perception_hz is not None:
-        overrides["perception_rate_hz"] = args.perception_hz
+        car = dataclasses.replace(car, perception_rate_hz=args.perception_hz)
     if args.fov_deg is not None:
-        overrides["perception_fov_rad"] = math.radians(args.fov_deg)
+        car = dataclasses.replace(car, perception_fov_rad=math.radians(args.fov_deg))
     if args.range_max_m is not None:
-        overrides["perception_range_max_m"] = args.range_max_m
+        car = dataclasses.replace(car, perception_range_max_m=args.range_max_m)
     if args.latency_s is not None:
-        overrides["perception_latency_s"] = args.latency_s
-    return dataclasses.replace(cfg, car_errors=dataclasses.replace(cfg.car_errors, **overrides))
+        car = dataclasses.replace(car, perception_latency_s=args.latency_s)
+    return dataclasses.replace(cfg, car_errors=car)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -36,7 +36,6 @@ and left out of the medians, and the suite goes on.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import os
 import sys
@@ -52,6 +51,7 @@ import numpy as np
 
 from harness import drift
 from harness.node import REPO_ROOT
+from harness.suite import write_csv  # one CSV writer for both suites: union of keys, non-finite as empty
 
 DEFAULT_N_TRACKS = 20
 DEFAULT_SEEDS_PER_TRACK = 1
@@ -117,7 +117,8 @@ def generated_tracks(n: int, min_m: float = LENGTH_MIN_M, span_m: float = LENGTH
 
 def load_spec(spec: TrackSpec) -> Any:
     """The spec's harness.track.Track (generated, or loaded from its file)."""
-    from harness import record, track as track_module, trackgen
+    from harness import record, trackgen
+    from harness import track as track_module
 
     if spec.kind == "generated":
         assert spec.gen_seed is not None and spec.length_m is not None
@@ -130,7 +131,8 @@ def load_spec(spec: TrackSpec) -> Any:
 
 def _probe_public(path: Path) -> tuple[bool, str]:
     """(a loop that loads, or False) and why not / how it was loaded."""
-    from harness import sim, track as track_module
+    from harness import sim
+    from harness import track as track_module
 
     infer = False
     try:
@@ -652,14 +654,7 @@ def write_runs_csv(results: Sequence[RunResult], path: Path) -> None:
         row.update({"ok": r.ok, "duration_s": r.duration_s,
                     "error": r.error.strip().splitlines()[0] if r.error else ""})
         rows.append(row)
-    keys: list[str] = []
-    for row in rows:
-        keys += [k for k in row if k not in keys]
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys, lineterminator="\n")
-        w.writeheader()
-        for row in rows:
-            w.writerow({k: ("" if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()})
+    write_csv(rows, path)
 
 
 def _pooled_segments(results: Sequence[RunResult], converged_m: float) -> dict[str, np.ndarray]:

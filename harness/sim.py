@@ -16,7 +16,6 @@ default) the output is bit for bit what it was before car errors existed.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import can
@@ -26,11 +25,30 @@ from harness import detmath as dm
 
 from .can_codec import CanCodec
 from .car_errors import CarErrors, apply_car_errors, draw_car_errors, nominal_car_errors
-from .sensors import (ConeFrame, SensorsConfig, SteerSamples, WheelSpeedSamples, YawRateSamples, sample_times_us,
-                      simulate_perception, simulate_steer, simulate_wheel_speeds, simulate_yaw_rate)
-from .track import Track
-from .vehicle import (BicycleState, ControllerConfig, DriveConfig, DrivePath, Trajectory, VehicleParams, drive,
-                      make_drive_path, speed_profile)
+from .sensors import (
+    ConeFrame,
+    SensorsConfig,
+    SteerSamples,
+    WheelSpeedSamples,
+    YawRateSamples,
+    sample_times_us,
+    simulate_perception,
+    simulate_steer,
+    simulate_wheel_speeds,
+    simulate_yaw_rate,
+)
+from .track import Track, centre_line
+from .vehicle import (
+    BicycleState,
+    ControllerConfig,
+    DriveConfig,
+    DrivePath,
+    Trajectory,
+    VehicleParams,
+    drive,
+    make_drive_path,
+    speed_profile,
+)
 
 DEFAULT_START_TIME_S = 1702570000.0  # an epoch-like start so stamps look like a real log's
 
@@ -96,10 +114,6 @@ class SimResult:
     true_car: CarErrors | None = None  # the car actually simulated, errors or not (meta.json's calibration)
 
 
-def wrap_angle(a_rad: np.ndarray) -> np.ndarray:
-    return np.pi - np.mod(np.pi - np.asarray(a_rad, dtype=float), 2.0 * np.pi)
-
-
 def driving_line(track: Track, path_xy_m: np.ndarray | None = None, closed: bool | None = None,
                  closed_gap_m: float = 3.0) -> tuple[np.ndarray, bool]:
     """The path to drive and whether it is a loop, started at the point nearest the car's start pose.
@@ -111,19 +125,8 @@ def driving_line(track: Track, path_xy_m: np.ndarray | None = None, closed: bool
     if path_xy_m is not None:
         xy = np.asarray(path_xy_m, dtype=float).reshape(-1, 2)
     else:
-        from . import track as track_module
-        centre_line = getattr(track_module, "centre_line", None)
-        centerline = getattr(track_module, "centerline", None)
-        if centre_line is not None:  # the track module's line, with its own loop detection
-            cl = centre_line(track)
-            xy, inferred_closed = np.asarray(cl.xy_m, dtype=float).reshape(-1, 2), bool(cl.closed)
-        elif track.line_xy_m is not None:
-            xy = np.asarray(track.line_xy_m, dtype=float).reshape(-1, 2)
-        elif centerline is not None:
-            xy = np.asarray(centerline(track), dtype=float).reshape(-1, 2)
-        else:
-            raise SimError(f"track {track.name!r} has no driving line and harness.track has no centerline(); "
-                           "pass a path")
+        cl = centre_line(track)  # the track's line, or one inferred from the cones, with its loop detection
+        xy, inferred_closed = np.asarray(cl.xy_m, dtype=float).reshape(-1, 2), bool(cl.closed)
     if len(xy) < 2:
         raise SimError(f"track {track.name!r}: a driving path needs at least 2 points")
     if closed is None:
@@ -222,7 +225,8 @@ def simulate(track: Track, sim_config: SimConfig | None = None, rng: np.random.G
     can_frames = encode_can(codec, wheel, steer, yaw)
     t_truth = sample_times_us(int(traj.t_us[0]), int(traj.t_us[-1]), cfg.truth_hz)
     st = traj.interp(t_truth)
-    truth = Truth(t_truth, st["x_m"], st["y_m"], wrap_angle(st["yaw_rad"]), st["v_mps"], st["steer_rad"])
+    yaw_rad = dm.wrap_angle_rad(st["yaw_rad"], upper_closed=True)  # (-pi, pi], as Truth says
+    truth = Truth(t_truth, st["x_m"], st["y_m"], yaw_rad, st["v_mps"], st["steer_rad"])
     stats = drive_stats(traj, path, can_frames, frames)
     true_car = errors if errors is not None else nominal_car_errors(cfg.vehicle, cfg.sensors, cfg.pre_roll_s)
     return SimResult(track=track, config=cfg, path=path, closed=is_closed, speed_profile_mps=profile,

@@ -283,7 +283,9 @@ def summary_markdown(groups: Sequence[dict[str, Any]], results: Sequence[JobResu
     extra = [(k, label) for k, label, _ in SUITE_METRICS if k not in ORACLE_FIT_KEYS
              and k not in ("n_detected", "n_in_radius", "n_off_side", "mean_mse_m2", "n_off_side_except_orange")]
     oracle_fit = [(k, label) for k, label, _ in SUITE_METRICS if k in ORACLE_FIT_KEYS]
-    for title, cols in ((None, extra), ("Map vs oracle, and after the best rigid fit", oracle_fit)):
+    sections: list[tuple[str, list[tuple[str, str]]]] = [
+        ("", extra), ("Map vs oracle, and after the best rigid fit", oracle_fit)]
+    for title, cols in sections:
         if title:
             lines += ["", f"## {title}", "", "The oracle (true poses and association on the same detections) is "
                       "the physical limit of the map; the rigid fit shows a displaced-but-consistent map. Raw "

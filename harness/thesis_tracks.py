@@ -26,9 +26,8 @@ from typing import Sequence
 import numpy as np
 
 from harness import detmath as dm
-
 from harness.track import Track, cone_counts, save_eufs_csv
-from harness.trackgen import Arc, ConeSpacing, CentrePath, Segment, Straight, offset_boundary, place_cones, turtle_path
+from harness.trackgen import Arc, CentrePath, ConeSpacing, Segment, Straight, offset_boundary, place_cones, turtle_path
 
 REPO_TRACKS_DIR = Path(__file__).resolve().parent.parent / "tracks"
 CAR_BEHIND_START_LINE_M = 3.0  # rear axle behind the start line; with FSSIM's ~2.2 m wing offset the
@@ -248,7 +247,8 @@ def _autocross_segments() -> tuple[list[Segment], list[_WidthKey]]:
         ("start_straight", Straight(45.0)),
         ("big_turn", Arc(r_big, math.pi)),  # inner (blue) diameter 48 m
         ("back_straight", Straight(50.0)),  # widens to 15 m in its middle
-        ("chicane", Arc(14.0, math.radians(-35))), ("", Arc(14.0, math.radians(70))), ("", Arc(14.0, math.radians(-35))),
+        ("chicane", Arc(14.0, math.radians(-35))), ("", Arc(14.0, math.radians(70))),
+        ("", Arc(14.0, math.radians(-35))),
         ("", Straight(8.0)),
         ("corner_nw", Arc(9.0, math.radians(90))),  # left, now heading -y
         ("", Straight(22.0)),

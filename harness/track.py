@@ -1,5 +1,5 @@
-"""Track files: the EUFS CSV layout (docs/formats.md, "Track files"), the AMZ FSSIM YAML layout, an optional driving line
-beside a track, and the track's centre line (from the driving line, or inferred from the cones).
+"""Track files: the EUFS CSV layout (docs/formats.md, "Track files"), the AMZ FSSIM YAML layout, an optional
+driving line beside a track, and the track's centre line (from the driving line, or inferred from the cones).
 
 Formats
 - EUFS CSV: ``tag,x,y,direction,x_variance,y_variance,xy_covariance``, one cone a row; tags in
@@ -22,6 +22,7 @@ import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -238,7 +239,8 @@ def load_fssim_yaml(path: str | Path, *, front_wing_to_rear_axle_m: float = FSSI
             tags.extend([FSSIM_CONE_KEYS[key]] * len(pts))
         elif key == "starting_pose_front_wing":
             if not isinstance(value_node, yaml.SequenceNode) or len(value_node.value) != 3:
-                raise TrackError(f"{path}:{value_node.start_mark.line + 1}: starting_pose_front_wing: expected [x, y, yaw]")
+                raise TrackError(f"{path}:{value_node.start_mark.line + 1}: starting_pose_front_wing: "
+                                 "expected [x, y, yaw]")
             x, y, yaw = (number(n) for n in value_node.value)
             front_wing = (x, y, yaw)
         elif key == "tk_device":
@@ -253,7 +255,7 @@ def load_fssim_yaml(path: str | Path, *, front_wing_to_rear_axle_m: float = FSSI
                  car_start=start, meta=meta)
 
 
-def load_track(path: str | Path, **kwargs) -> Track:
+def load_track(path: str | Path, **kwargs: Any) -> Track:
     """Load a track by its suffix: ``.csv`` EUFS (:func:`load_eufs_csv`), ``.yaml``/``.yml`` FSSIM
     (:func:`load_fssim_yaml`); keyword arguments go to that loader."""
     path = Path(path)

@@ -29,7 +29,6 @@ from typing import Sequence
 import numpy as np
 
 from harness import detmath as dm
-
 from harness.track import (
     Track,
     cone_counts,

@@ -1,8 +1,8 @@
 """The simulated car: parameters, a kinematic bicycle model about the rear axle, a pure-pursuit path
 follower and a speed profile limited by lateral and longitudinal acceleration.
 
-Frames and units as docs/formats.md ("Frames and units"): world frame from the track file, the car's reference point is the
-centre of the rear axle (base_footprint), yaw counter-clockwise from +x, SI units.
+Frames and units as docs/formats.md ("Frames and units"): world frame from the track file, the car's reference
+point is the centre of the rear axle (base_footprint), yaw counter-clockwise from +x, SI units.
 
 Default parameters are ADS-DV-like (the FS-AI car, whose DBC the harness speaks):
 - wheelbase 1.530 m, track width 1.201 m, wheel rolling radius 0.253 m: the ADS-DV figures given in the

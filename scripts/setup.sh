@@ -8,7 +8,8 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
 apt_pkgs=(build-essential cmake ninja-build libeigen3-dev libinih-dev cyclonedds-dev cyclonedds-tools
-          can-utils python3-venv valgrind chromium chromium-driver)
+          can-utils python3-venv valgrind chromium chromium-driver
+          clang-format clang-tidy)  # scripts/lint.sh: Debian bookworm's 14
 missing=()
 for p in "${apt_pkgs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

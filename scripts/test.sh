@@ -10,6 +10,9 @@ cd "$root"
 
 "$root/scripts/setup.sh"
 
+echo "== lint (scripts/lint.sh) =="
+CS_BUILD_DIR="$root/build" "$root/scripts/lint.sh"
+
 echo "== ctest (build/) =="
 ctest --test-dir "$root/build" --output-on-failure -j "$(nproc)"
 

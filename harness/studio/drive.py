@@ -17,12 +17,19 @@ from pathlib import Path
 
 import numpy as np
 
+from harness import detmath as dm
 from harness import record
 from harness.can_codec import CanCodec
 from harness.car_errors import nominal_car_errors
-from harness.sensors import (ConeFrame, sample_times_us, perceive, simulate_steer, simulate_wheel_speeds,
-                             simulate_yaw_rate)
-from harness.sim import SimConfig, SimResult, Truth, _spawn_streams, drive_stats, encode_can, wrap_angle
+from harness.sensors import (
+    ConeFrame,
+    perceive,
+    sample_times_us,
+    simulate_steer,
+    simulate_wheel_speeds,
+    simulate_yaw_rate,
+)
+from harness.sim import SimConfig, SimResult, Truth, _spawn_streams, drive_stats, encode_can
 from harness.track import Track
 from harness.vehicle import BicycleState, Trajectory, bicycle_step, make_drive_path, yaw_rate_from
 
@@ -193,7 +200,8 @@ class DriveSession:
                                curvature_window_m=cfg.curvature_window_m)
         t_truth = sample_times_us(int(traj.t_us[0]), int(traj.t_us[-1]), cfg.truth_hz)
         st = traj.interp(t_truth)
-        truth = Truth(t_truth, st["x_m"], st["y_m"], wrap_angle(st["yaw_rad"]), st["v_mps"], st["steer_rad"])
+        yaw_rad = dm.wrap_angle_rad(st["yaw_rad"], upper_closed=True)  # (-pi, pi], as Truth says
+        truth = Truth(t_truth, st["x_m"], st["y_m"], yaw_rad, st["v_mps"], st["steer_rad"])
         stats = drive_stats(traj, path, can_frames, self.frames)
         return SimResult(track=self.track, config=cfg, path=path, closed=bool(closed),
                          speed_profile_mps=np.zeros(len(path.s_m)), trajectory=traj, truth=truth,

@@ -104,7 +104,8 @@ def status_to_json(msg: dt.Status) -> dict[str, Any]:
     out: dict[str, Any] = {"stamp_us": msg.header.stamp.to_us(), "mode": int(msg.mode),
                            "mode_name": MODE_NAMES.get(int(msg.mode), f"unknown ({int(msg.mode)})"),
                            "backend_mode": int(msg.backend_mode),
-                           "backend_name": BACKEND_NAMES.get(int(msg.backend_mode), f"unknown ({int(msg.backend_mode)})"),
+                           "backend_name": BACKEND_NAMES.get(int(msg.backend_mode),
+                                                             f"unknown ({int(msg.backend_mode)})"),
                            "algorithm": msg.algorithm[:64], "faults": int(msg.faults),
                            "fault_names": fault_names(int(msg.faults))}
     fields: dict[str, Any] = {}

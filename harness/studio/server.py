@@ -33,6 +33,7 @@ import socket
 import tempfile
 import time
 import webbrowser
+from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
@@ -166,7 +167,7 @@ def create_app(workdir: str | Path | None = None, build_dir: str | Path | None =
         path = Path(p).expanduser()
         return path if path.is_absolute() else work / path
 
-    def guarded(handler):
+    def guarded(handler: Callable[[Request], Awaitable[Any]]) -> Callable[[Request], Awaitable[JSONResponse]]:
         async def wrapped(request: Request) -> JSONResponse:
             try:
                 return JSONResponse(await handler(request))
@@ -305,7 +306,7 @@ def create_app(workdir: str | Path | None = None, build_dir: str | Path | None =
             task.cancel()
 
     @contextlib.asynccontextmanager
-    async def lifespan(app: Starlette):  # noqa: ANN202 - Starlette's lifespan protocol
+    async def lifespan(app: Starlette) -> AsyncIterator[None]:  # Starlette's lifespan protocol
         yield
         await run_in_threadpool(live.close)
 
@@ -470,7 +471,8 @@ def main(argv: list[str] | None = None) -> int:
     dom = ap.add_mutually_exclusive_group()
     dom.add_argument("--domain", type=int, default=None,
                      help=f"DDS domain of the node for the Live tab (default {DEFAULT_DOMAIN_ID}, the node's default)")
-    dom.add_argument("--config", type=Path, default=None, help="take the domain from a node INI config ([dds] domain_id)")
+    dom.add_argument("--config", type=Path, default=None,
+                     help="take the domain from a node INI config ([dds] domain_id)")
     ap.add_argument("--dds-loopback", action="store_true",
                     help="keep DDS on the loopback interface (as coneslam-node --dds-loopback)")
     args = ap.parse_args(argv)
@@ -492,8 +494,10 @@ def main(argv: list[str] | None = None) -> int:
     url = f"http://{HOST}:{sock.getsockname()[1]}/"
     from harness.dds_io import loopback_config_xml
 
-    app = create_app(args.workdir, live_domain=domain, live_config_xml=loopback_config_xml() if args.dds_loopback else None)
-    print(f"studio: serving {url}  (Live: DDS domain {domain}{', loopback' if args.dds_loopback else ''}; Ctrl-C to stop)",
+    app = create_app(args.workdir, live_domain=domain,
+                     live_config_xml=loopback_config_xml() if args.dds_loopback else None)
+    loopback = ", loopback" if args.dds_loopback else ""
+    print(f"studio: serving {url}  (Live: DDS domain {domain}{loopback}; Ctrl-C to stop)",
           flush=True)
     if not args.no_browser:
         webbrowser.open(url)

@@ -91,7 +91,8 @@ def validate_track(track: Track) -> Validation:
         d = closest_points_on_polyline(side_xy, other, closed)[2]
         for k in np.flatnonzero(d < MIN_TRACK_WIDTH_M - WIDTH_TOLERANCE_M):
             findings.append(Finding("warning", "width", f"track {d[k]:.2f} m wide at this {name} cone "
-                                    f"(at least {MIN_TRACK_WIDTH_M:.0f} m)", float(side_xy[k, 0]), float(side_xy[k, 1])))
+                                    f"(at least {MIN_TRACK_WIDTH_M:.0f} m)", float(side_xy[k, 0]),
+                                    float(side_xy[k, 1])))
     gaps = []
     for name, side_xy in (("blue", left), ("yellow", right)):
         gap, where = _max_gap(side_xy, closed)

@@ -75,7 +75,8 @@ def view_data(run_dir: str | Path, out_dir: str | Path | None) -> dict[str, Any]
         meta = json.loads((run_dir / "meta.json").read_text())
     data: dict[str, Any] = {
         "run_dir": str(run_dir), "out_dir": str(out_dir) if out_dir else None,
-        "track": {"name": track.name, "cones": _cones(track.cones_xy_m, track.tags), "car_start": list(track.car_start)},
+        "track": {"name": track.name, "cones": _cones(track.cones_xy_m, track.tags),
+                  "car_start": list(track.car_start)},
         "truth": _path(truth), "meta": {"seed": meta.get("seed"), "stats": meta.get("stats", {})},
     }
     if out_dir is None:

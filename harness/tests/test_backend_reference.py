@@ -62,7 +62,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares  # type: ignore[import-untyped]  # scipy 1.14 ships no stubs
 
 # The C solver's stopping rule (cs_be_solve.c, decide()): an accepted step that lowered the cost by less
 # than this fraction of it ends the solve (as does one that moved no keyframe by 1 mm).
@@ -652,6 +652,7 @@ def test_large_initial_error(probe: Path) -> None:
     seed = 31
     prob = make_problem(np.random.default_rng(seed), extra_drift_radps=0.06)
     good = make_problem(np.random.default_rng(seed))
+    assert prob.truth_pose is not None
     drift_m = float(np.max(np.hypot(*(prob.pose0[:, :2] - prob.truth_pose[:, :2]).T)))
     assert drift_m > 3.0, f"the guess is only {drift_m:.2f} m off"
     ref, got, c_v, py_v = _solve_both(probe, prob)

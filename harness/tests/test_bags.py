@@ -428,7 +428,8 @@ def test_round_trip_replay_is_bit_identical(round_trip: dict[str, Path], algo: s
         want = (base / f"out_grouped_{algo}" / name).read_bytes()
         assert (base / f"out_imported_{algo}" / name).read_bytes() == want, f"{name} ({base})"
     # The stated difference is real: the simulator's own order gives other bits (same map to float noise).
-    assert (base / f"out_run_{algo}" / "poses.csv").read_bytes() != (base / f"out_grouped_{algo}" / "poses.csv").read_bytes()
+    grouped = (base / f"out_grouped_{algo}" / "poses.csv").read_bytes()
+    assert (base / f"out_run_{algo}" / "poses.csv").read_bytes() != grouped
 
 
 def test_round_trip_files(round_trip: dict[str, Path]) -> None:
@@ -469,7 +470,8 @@ def test_exported_node_outputs(round_trip: dict[str, Path], store: Any) -> None:
     poses = [line.split(",") for line in (out / "poses.csv").read_text().splitlines()[1:]]
     got = by_topic["/slam/pose"]
     assert len(got) == len(poses)
-    assert all(o.pose.pose.position.x == float(p[1]) and o.pose.pose.position.y == float(p[2]) for o, p in zip(got, poses))
+    assert all(o.pose.pose.position.x == float(p[1]) and o.pose.pose.position.y == float(p[2])
+               for o, p in zip(got, poses))
     final = {int(r.split(",")[0]): r.split(",") for r in (out / "map.csv").read_text().splitlines()[1:]}
     last = by_topic["/slam/map"][-1]
     xs = sorted(c.point.x for f, _ in SEQ_TAGS for c in getattr(last, f))
@@ -576,7 +578,8 @@ def test_bag_without_message_definitions(store: Any, tmp_path: Path) -> None:
     meta = bag / "metadata.yaml"  # a team's own type on the wheel-speed topic
     meta.write_text(meta.read_text().replace("type: eufs_msgs/msg/WheelSpeedsStamped", "type: team_msgs/msg/Wheels"))
     (tmp_path / "map.yaml").write_text(bags.DEFAULT_MAPPING_YAML.replace(
-        "type: eufs_msgs/msg/WheelSpeedsStamped, stamp: header, unit: rpm", "type: team_msgs/msg/Wheels, stamp: log, unit: rpm"))
+        "type: eufs_msgs/msg/WheelSpeedsStamped, stamp: header, unit: rpm",
+        "type: team_msgs/msg/Wheels, stamp: log, unit: rpm"))
     with pytest.raises(bags.BagError, match="carries no definition of team_msgs/msg/Wheels and coneslam knows none"):
         bags.import_bag(bag, tmp_path / "run2", bags.load_topic_map(tmp_path / "map.yaml"))
 
@@ -628,8 +631,8 @@ def test_custom_topic_map_units_and_scale(store: Any, tmp_path: Path) -> None:
     for k in range(50):
         t_us = 1_700_000_000_000_000 + 20_000 * k
         js = t["sensor_msgs/msg/JointState"](header=header(store, 0), name=["rl", "rr", "fl", "fr", "steer_wheel"],
-                                             position=np.array([0, 0, 0, 0, 60.0]), velocity=np.array([30.0, 31, 32, 33, 0]),
-                                             effort=np.zeros(0))
+                                             position=np.array([0, 0, 0, 0, 60.0]),
+                                             velocity=np.array([30.0, 31, 32, 33, 0]), effort=np.zeros(0))
         msgs.append(("/car/joints", "sensor_msgs/msg/JointState", t_us * 1000, js))
         if k % 5 == 0:
             msgs.append(("/cones", "eufs_msgs/msg/ConeArrayWithCovariance", t_us * 1000,
@@ -668,11 +671,12 @@ def test_not_a_bag_and_wrong_types_are_clear_errors(store: Any, tmp_path: Path) 
     (tmp_path / "empty_dir").mkdir()
     (tmp_path / "notes.txt").write_text("hello")
     t = store.types
+    no_cones = cone_array(store, 1, 0, "base_footprint", [])
     wrong = write_bag(tmp_path / "wrong", store, [
         ("/ros_can/wheel_speeds", "std_msgs/msg/String", 1, t["std_msgs/msg/String"](data="x")),
-        ("/perception/cones", "eufs_msgs/msg/ConeArrayWithCovariance", 2, cone_array(store, 1, 0, "base_footprint", []))])
+        ("/perception/cones", "eufs_msgs/msg/ConeArrayWithCovariance", 2, no_cones)])
     only_cones = write_bag(tmp_path / "only_cones", store, [
-        ("/perception/cones", "eufs_msgs/msg/ConeArrayWithCovariance", 2, cone_array(store, 1, 0, "base_footprint", []))])
+        ("/perception/cones", "eufs_msgs/msg/ConeArrayWithCovariance", 2, no_cones)])
     cases = {tmp_path / "junk.mcap": "cannot read the bag", tmp_path / "empty_dir": "not a rosbag2 bag",
              tmp_path / "notes.txt": "not a rosbag2 bag", tmp_path / "missing": "no such file",
              wrong: "is std_msgs/msg/String, but the topic map's wheel_speeds reads eufs_msgs/msg/WheelSpeedsStamped",
@@ -700,7 +704,8 @@ def test_same_type_name_other_fields_is_a_clear_error(tmp_path: Path) -> None:
                                                         rf_speed=1.0, lb_speed=1.0, rb_speed=1.0)
     bag = write_bag(tmp_path / "fork", fork, [
         ("/ros_can/wheel_speeds", "eufs_msgs/msg/WheelSpeedsStamped", 1, ws),
-        ("/perception/cones", "eufs_msgs/msg/ConeArrayWithCovariance", 2, cone_array(fork, 1, 0, "base_footprint", []))])
+        ("/perception/cones", "eufs_msgs/msg/ConeArrayWithCovariance", 2,
+         cone_array(fork, 1, 0, "base_footprint", []))])
     with pytest.raises(bags.BagError, match=r"has no field 'speeds' \(fields: header, steering, lf_speed"):
         bags.import_bag(bag, tmp_path / "run")
 

@@ -14,14 +14,22 @@ import hashlib
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from harness.car_errors import (CarErrorRanges, CarErrors, apply_car_errors, deg_per_g_to_rad_per_mps2,
-                                draw_car_errors)
-from harness.record import (CONES_JSONL, CONES_TRUTH_JSONL, load_cones_jsonl, load_cones_truth, load_run,
-                            load_track_file, main, write_run)
+from harness.car_errors import CarErrorRanges, CarErrors, apply_car_errors, deg_per_g_to_rad_per_mps2, draw_car_errors
+from harness.record import (
+    CONES_JSONL,
+    CONES_TRUTH_JSONL,
+    load_cones_jsonl,
+    load_cones_truth,
+    load_run,
+    load_track_file,
+    main,
+    write_run,
+)
 from harness.sensors import SensorsConfig, bias_walk_radps
 from harness.sim import SimConfig, SimResult, randomised_config, simulate
 from harness.track import Track
@@ -50,7 +58,7 @@ def draws() -> list[CarErrors]:
     return out
 
 
-def with_errors(seed: int, **changes: object) -> SimConfig:
+def with_errors(seed: int, **changes: Any) -> SimConfig:
     """The car drawn for `seed`, with some values set (so a test does not depend on a lucky draw)."""
     cfg = randomised_config(seed)
     assert cfg.car_errors is not None

@@ -222,7 +222,8 @@ class ClosureFigures:
     lap_m: float
 
     def text(self) -> str:
-        return (f"closures accepted {self.accepted}, rejected {self.rejected}; closure at {self.stamp_travel_m:.1f} m of "
+        return (f"closures accepted {self.accepted}, rejected {self.rejected}; "
+                f"closure at {self.stamp_travel_m:.1f} m of "
                 f"true driving (lap {self.lap_m:.1f} m), shift {self.shift_m:.3f} m, rotation {self.rot_rad:.4f} rad, "
                 f"residual {self.rms_m:.3f} m, {self.matches} matches; front-end drift at the closure "
                 f"{self.drift_at_stamp_m:.3f} m, at the return to the start {self.drift_at_return_m:.3f} m, worst over "
@@ -262,7 +263,8 @@ class MapFigures:
     def text(self) -> str:
         return (f"map {self.n_map} cones for {self.n_true} true; {self.within} true cones "
                 f"({self.within / self.n_true:.0%}) within {MAP_RADIUS_M} m, {self.duplicated} mapped twice "
-                f"(2 estimates within {DUPLICATE_RADIUS_M} m), median nearest-estimate error {self.median_error_m:.3f} m")
+                f"(2 estimates within {DUPLICATE_RADIUS_M} m), "
+                f"median nearest-estimate error {self.median_error_m:.3f} m")
 
 
 def map_figures(rp: Replay) -> MapFigures:

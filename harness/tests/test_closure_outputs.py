@@ -94,6 +94,7 @@ def test_exported_status_carries_the_closure(replay: tuple[Path, dict[str, Any]]
     store = bags.make_typestore()
     with AnyReader([tmp_path / "bag"], default_typestore=store) as reader:
         conns = [c for c in reader.connections if c.topic == "/slam/status"]
+        status: Any  # a rosbags message, of a class the typestore builds at run time from coneslam_msgs
         (status,) = [reader.deserialize(raw, c.msgtype) for c, _t, raw in reader.messages(connections=conns)]
     be = stats["backend"]
     assert status.backend_mode == status.BACKEND_LOCALISING and status.mode == status.MODE_REPLAY

@@ -18,8 +18,8 @@ import re
 import subprocess
 import threading
 import time
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -131,12 +131,12 @@ def test_interop_end_to_end(probe_bin: Path, request: pytest.FixtureRequest) -> 
 
     def nan_point() -> dt.ConeArrayWithCovariance:
         m = _scene_frame(stamp())
-        m.yellow_cones[1].point.x = math.nan
+        m.yellow_cones[1].point.x = math.nan  # type: ignore[index]  # an IDL sequence holds a list
         return m
 
     def inf_cov() -> dt.ConeArrayWithCovariance:
         m = _scene_frame(stamp())
-        m.blue_cones[0].covariance[3] = math.inf
+        m.blue_cones[0].covariance[3] = math.inf  # type: ignore[index]  # an IDL sequence holds a list
         return m
 
     def far() -> dt.ConeArrayWithCovariance:
@@ -329,7 +329,7 @@ def _parse_idl() -> tuple[dict[str, list[tuple[str, str]]], dict[str, dict[str, 
     consts: dict[str, dict[str, int]] = {}
     for path in sorted(IDL_DIR.glob("*.idl")):
         text = re.sub(r"//[^\n]*", "", path.read_text())
-        text = "\n".join(l for l in text.splitlines() if not l.lstrip().startswith("#"))
+        text = "\n".join(ln for ln in text.splitlines() if not ln.lstrip().startswith("#"))
         tokens = re.findall(r"::|[A-Za-z_][A-Za-z0-9_]*|\d+|[{};<>\[\]=,]", text)
         scope: list[str] = []
         kinds: list[str] = []
@@ -399,8 +399,8 @@ def test_python_types_mirror_idl() -> None:
           if isinstance(cls, type) and issubclass(cls, IdlStruct) and cls is not IdlStruct}
     assert set(py) == set(structs), f"only in IDL: {set(structs) - set(py)}, only in Python: {set(py) - set(structs)}"
     for name, fields in structs.items():
-        got = [(f, _py_type(a)) for f, a in py[name].__annotations__.items()]
-        assert got == fields, f"{name}: Python {got} != IDL {fields}"
+        got_fields = [(f, _py_type(a)) for f, a in py[name].__annotations__.items()]
+        assert got_fields == fields, f"{name}: Python {got_fields} != IDL {fields}"
         assert py[name].__idl_annotations__.get("extensibility") == "final", name
     for module, cls in (("ConeUpdate_Constants", dt.ConeUpdateConstants), ("Status_Constants", dt.StatusConstants)):
         got = {k: v for k, v in vars(cls).items() if k.isupper()}

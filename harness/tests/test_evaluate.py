@@ -5,13 +5,16 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from harness import evaluate as ev
 from harness import suite, thesis
+from harness.node import REPO_ROOT
 from harness.track import Track, save_eufs_csv
 
 # Float tolerances: the metrics are sums of a handful of squares of decimal inputs, so they differ
@@ -293,17 +296,69 @@ def test_live_map_without_a_timeline_is_not_available() -> None:
 # ---------------------------------------------------------------------------------------- stats.json
 
 
-def test_stats_parsing_is_tolerant() -> None:
-    stats = {"algorithm": "ekf", "update_latency_us": {"count": 10, "median_us": 500, "p99": 900.5, "max": 1000,
-                                                       "histogram": {"bin_width_us": 100, "counts": [1, 2, 7]}},
-             "counters": {"frames_accepted": 10, "rejected": {"stale": 2}}, "new_thing": [1, 2], "ok": True}
+def node_stats(count: int = 100, median: float = 400.0, p99: float = 900.0, max_us: float = 1200.0,
+               histogram: dict[str, list[int]] | None = None) -> dict[str, Any]:
+    """A stats.json with exactly the sections every node run writes (firmware/cs_outputs.c), small values."""
+    def latency(**extra: Any) -> dict[str, Any]:
+        return {"count": count, "median": median, "p99": p99, "max": max_us, "mean": median,
+                "over_100000_us": 0, **extra}
+    frame = latency(max_stamp_us=1000) if histogram is None else latency(max_stamp_us=1000, histogram=histogram)
+    return {"algorithm": "ekf", "seed": 0, "map_landmarks": 12, "latency_us": frame,
+            "odom_latency_us": latency(), "closing_latency_us": latency(), "solve_latency_us": latency(),
+            "counters": {"frames_accepted": count, "frames_rejected_stale": 2}, "can": {"frames": 50},
+            "loop": {"frames_in": count, "frames_rejected": 0, "odom_rejected": 0}}
+
+
+def test_stats_of_the_node_schema() -> None:
+    stats = node_stats(10, 500, 900.5, 1000, histogram={"edges_us": [0, 100, 200, 300], "counts": [1, 2, 7]})
+    stats["health"] = {"faults": 0, "seen": 1, "bits": {"CAN_SILENT": {"bit": 1, "set": False}}}  # optional
     lat, counters, other = ev.parse_stats(stats)
     assert lat.available and (lat.count, lat.median_us, lat.p99_us, lat.max_us) == (10, 500.0, 900.5, 1000.0)
     assert lat.histogram_edges_us == [0.0, 100.0, 200.0, 300.0] and lat.histogram_counts == [1, 2, 7]
-    assert counters == {"counters.frames_accepted": 10.0, "counters.rejected.stale": 2.0}
-    assert other["algorithm"] == "ekf" and other["new_thing"] == [1, 2] and other["ok"] is True
-    lat, counters, other = ev.parse_stats({})
-    assert not lat.available and counters == {} and other == {}
+    assert counters["counters.frames_accepted"] == 10.0 and counters["counters.frames_rejected_stale"] == 2.0
+    assert counters["odom_latency_us.p99"] == 900.5 and counters["health.bits.CAN_SILENT.bit"] == 1.0
+    assert "latency_us.count" not in counters  # the frame latency is the latency record, not a counter
+    assert other == {"algorithm": "ekf", "health.bits.CAN_SILENT.set": False}
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda s: s.pop("counters"), "missing section 'counters'"),
+    (lambda s: s.update(update_latency_us=s["latency_us"]), "unknown section 'update_latency_us'"),
+    (lambda s: s.update(loop=[1, 2]), "section 'loop' should be an object, got list"),
+    (lambda s: s.update(seed="0"), "section 'seed' should be an integer, got str"),
+    (lambda s: s["latency_us"].pop("p99"), "section 'latency_us': missing 'p99'"),
+    (lambda s: s["odom_latency_us"].update(median="fast"), "'median' is not a number"),
+    (lambda s: s["solve_latency_us"].update(p50=1.0), "unknown field 'p50'"),
+    (lambda s: s["closing_latency_us"].pop("over_100000_us"), "expected one over_<N>_us overflow count"),
+    (lambda s: s["latency_us"].update(histogram={"bin_width_us": 100, "counts": [1]}), "exactly 'edges_us'"),
+    (lambda s: s["latency_us"].update(histogram={"edges_us": [0, 1], "counts": [1, 2]}), "2 edges for 2 counts"),
+])
+def test_stats_that_drift_from_the_schema_are_an_error(change: Any, message: str, tmp_path: Path) -> None:
+    """A section the node stops or starts writing, or one of another layout, is named, never guessed at."""
+    stats = node_stats(histogram={"edges_us": [0, 10], "counts": [3]})
+    change(stats)
+    with pytest.raises(ev.EvaluationError, match=re.escape(message)):
+        ev.parse_stats(stats)
+    path = tmp_path / "stats.json"
+    path.write_text(json.dumps(stats))
+    with pytest.raises(ev.EvaluationError, match=re.escape(str(path))):
+        ev.load_stats_json(path)
+    with pytest.raises(ev.EvaluationError, match="missing section 'algorithm'"):
+        ev.parse_stats({})
+
+
+def test_the_node_writes_what_the_schema_reads(build_dir: Path, tmp_path: Path) -> None:
+    """The schema is the node's: a real replay's stats.json reads with no error, every section known."""
+    from harness.node import run_replay
+
+    run_dir = suite.make_run(REPO_ROOT / "tracks" / "acceleration.csv", 1, tmp_path / "run")
+    out = tmp_path / "out"
+    out.mkdir()
+    run_replay(run_dir, out, node=build_dir / "firmware" / "coneslam-node")
+    stats = ev.load_stats_json(out / "stats.json")
+    lat, counters, _ = ev.parse_stats(stats)
+    assert lat.count == counters["counters.frames_accepted"] and lat.histogram_counts is not None
+    assert set(ev.REQUIRED_SECTIONS) <= set(stats) <= set(ev.REQUIRED_SECTIONS) | set(ev.OPTIONAL_SECTIONS)
 
 
 # ----------------------------------------------------------------------------------------------- thesis
@@ -359,9 +414,8 @@ def write_run(tmp_path: Path, track_name: str = "acceleration") -> tuple[Path, P
         f.write("t,x,y,yaw\n")
         for ti in np.arange(0.0, 10.0, 0.1):
             f.write(f"{1000.0 + ti:.6f},{5.0 * ti:.6f},0.2,0.01\n")
-    (out_dir / "stats.json").write_text(json.dumps({
-        "latency_us": {"count": 100, "median": 400, "p99": 900, "max": 1200, "samples_us": list(range(300, 500, 2))},
-        "frames_accepted": 100, "future_key": {"x": "y"}}))
+    (out_dir / "stats.json").write_text(json.dumps(node_stats(
+        histogram={"edges_us": [0, 300, 400, 500, 1000], "counts": [0, 50, 45, 5]})))
     return run_dir, out_dir, tr
 
 
@@ -378,7 +432,7 @@ def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert s["latency_p99_us"] == 900.0
     assert metrics["live_map"]["available"] is False
     assert metrics["track"] == "acceleration" and metrics["thesis"]["table"] == "5.2"
-    assert metrics["counters"]["frames_accepted"] == 100
+    assert metrics["counters"]["counters.frames_accepted"] == 100
     md = (out_dir / "metrics.md").read_text()
     assert "Cones detected" in md and "Mean MSE (weighted)" in md and "map.png" in md
     for name in ("map.png", "errors.png", "latency.png"):
@@ -404,7 +458,7 @@ def test_cli_live_map_from_timeline(tmp_path: Path) -> None:
     run_dir, out_dir, tr = write_run(tmp_path)
     with (out_dir / "map_timeline.csv").open("w") as f:
         f.write("t,id,tag,x,y\n")
-        for k, t in enumerate(np.arange(1000.0, 1010.0, 1.0)):
+        for t in np.arange(1000.0, 1010.0, 1.0):
             for i, ((x, y), tag) in enumerate(zip(tr.cones_xy_m, tr.tags)):
                 if x <= 5.0 * (t - 1000.0) + 12.0:  # the map reaches 12 m ahead of the car
                     f.write(f"{t:.6f},{i},{tag},{x:.4f},{y:.4f}\n")
@@ -423,7 +477,7 @@ def test_cli_reports_a_bad_map_file(tmp_path: Path, capsys: pytest.CaptureFixtur
 
 def test_to_dict_is_strict_json() -> None:
     tr = straight_track()
-    rm = ev.evaluate(tr, ev.ConeMap.empty(), None, None, {"latency_us": {"count": 0}})
+    rm = ev.evaluate(tr, ev.ConeMap.empty(), None, None, node_stats(count=0))
     json.dumps(rm.to_dict(), allow_nan=False)
 
 
@@ -437,7 +491,8 @@ FAKE_NODE = '''#!{python}
 """Test stand-in for coneslam-node: writes the true cones, shifted by 0.1 m per algorithm index."""
 import argparse, csv, json, pathlib, sys
 ap = argparse.ArgumentParser()
-ap.add_argument("--replay"); ap.add_argument("--out"); ap.add_argument("--algorithm"); ap.add_argument("--seed", type=int)
+ap.add_argument("--replay"); ap.add_argument("--out"); ap.add_argument("--algorithm")
+ap.add_argument("--seed", type=int)
 a = ap.parse_args()
 if a.algorithm == "broken":
     print("stand-in failing on purpose"); sys.exit(3)
@@ -453,7 +508,10 @@ with open(out / "poses.csv", "w") as f:
     f.write("t,x,y,yaw\\n")
     for r in truth[::10]:
         f.write(f"{{r[0]}},{{float(r[1])}},{{float(r[2]) + 0.01 * a.seed}},{{r[3]}}\\n")
-json.dump({{"latency_us": {{"count": 1, "median": 10 + a.seed, "p99": 20 + a.seed, "max": 30}}}}, open(out / "stats.json", "w"))
+lat = {{"count": 1, "median": 10 + a.seed, "p99": 20 + a.seed, "max": 30, "mean": 10, "over_100000_us": 0}}
+json.dump({{"algorithm": a.algorithm, "seed": a.seed, "map_landmarks": len(rows), "latency_us": lat,
+           "odom_latency_us": lat, "closing_latency_us": lat, "solve_latency_us": lat, "counters": {{}}, "can": {{}},
+           "loop": {{}}}}, open(out / "stats.json", "w"))
 '''
 
 
@@ -485,8 +543,10 @@ def job_result(track: str, algorithm: str, seed: int, ok: bool = True, **summary
 
 def test_suite_aggregates_mean_and_worst_in_the_right_direction() -> None:
     results = [
-        job_result("skidpad", "ekf", 0, n_true=76, n_in_radius=76, n_off_side=0, mean_mse_m2=0.01, live_mean_coverage=0.9),
-        job_result("skidpad", "ekf", 1, n_true=76, n_in_radius=70, n_off_side=3, mean_mse_m2=0.03, live_mean_coverage=0.7),
+        job_result("skidpad", "ekf", 0, n_true=76, n_in_radius=76, n_off_side=0, mean_mse_m2=0.01,
+                   live_mean_coverage=0.9),
+        job_result("skidpad", "ekf", 1, n_true=76, n_in_radius=70, n_off_side=3, mean_mse_m2=0.03,
+                   live_mean_coverage=0.7),
         job_result("skidpad", "ekf", 2, ok=False),
         job_result("skidpad", "fastslam2", 0, n_true=76, n_in_radius=75, n_off_side=1, mean_mse_m2=math.nan),
     ]
@@ -533,7 +593,8 @@ def test_suite_runs_jobs_through_a_stand_in_node(tmp_path: Path) -> None:
     g = groups[("acceleration", "fastslam2")]
     assert (g["n_runs"], g["n_failed"]) == (3, 1)
     # Pose y offset 0.01 m x seed: seeds 0 and 1 give RMSE 0 and 0.01 m; mean 0.005, worst 0.01 (CSV 6 decimals).
-    assert g["pose_rmse_m_mean"] == pytest.approx(0.005, abs=1e-6) and g["pose_rmse_m_worst"] == pytest.approx(0.01, abs=1e-6)
+    assert g["pose_rmse_m_mean"] == pytest.approx(0.005, abs=1e-6)
+    assert g["pose_rmse_m_worst"] == pytest.approx(0.01, abs=1e-6)
     assert groups[("acceleration", "broken")]["n_failed"] == 3
     md = (tmp_path / "suite/summary.md").read_text()
     assert str(node) in md and suite.file_sha256(node) in md

@@ -93,7 +93,7 @@ def _t_of_can(line: str) -> float:
 
 
 def _drop_can(run: Path, ident: str, t_from: float, t_to: float) -> None:
-    keep = [l for l in _can_lines(run) if not (f" {ident}#" in l and t_from <= _t_of_can(l) - T0 < t_to)]
+    keep = [ln for ln in _can_lines(run) if not (f" {ident}#" in ln and t_from <= _t_of_can(ln) - T0 < t_to)]
     (run / "can.log").write_text("\n".join(keep) + "\n")
 
 
@@ -104,7 +104,7 @@ def _insert_can(run: Path, t_rel: float, frame: str) -> None:
 
 
 def _cones(run: Path) -> list[dict]:
-    return [json.loads(l) for l in (run / "cones.jsonl").read_text().splitlines()]
+    return [json.loads(ln) for ln in (run / "cones.jsonl").read_text().splitlines()]
 
 
 def _write_cones(run: Path, frames: list[dict]) -> None:
@@ -269,5 +269,7 @@ def test_every_documented_bit_is_named_and_numbered_as_the_idl_says() -> None:
     header = (REPO_ROOT / "firmware" / "cs_health.h").read_text()
     used = {m[0]: 1 << int(m[1]) for m in re.findall(r"#define CS_FAULT_(\w+) \(1u << (\d+)\)", header)}
     assert documented == used
-    all_mask = int(re.search(r"#define CS_FAULT_ALL (0x[0-9A-Fa-f]+)u", header)[1], 16)
+    found = re.search(r"#define CS_FAULT_ALL (0x[0-9A-Fa-f]+)u", header)
+    assert found is not None, "cs_health.h defines CS_FAULT_ALL"
+    all_mask = int(found[1], 16)
     assert all_mask == sum(used.values())

@@ -27,6 +27,7 @@ import subprocess
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -349,7 +350,8 @@ def test_power_cut_every_restart_resumes_and_no_cone_is_lost(power_cuts: dict) -
 # docs/backend.md): 20 kills, 19 resp. 20 restarts from a checkpoint, all resumed, 0 cones lost, 19 of 19
 # resp. 20 re-localised (before: 0-1 of 20), but mostly after 2-3 s of driving: the pose over 1-3 s after
 # the restart is still the hint dead-reckoned over the restart gap for most of that window, excess up to
-# 17.5-18.7 m, 0/19 resp. 1/20 within 0.3 m. Autocross driven 3 laps (seed 5000), cut at 20 random moments (the `moments` way),
+# 17.5-18.7 m, 0/19 resp. 1/20 within 0.3 m. Autocross driven 3 laps (seed 5000), cut at 20 random moments
+# (the `moments` way),
 # 0.2-1.0 s gaps: 20/20 found, 0.9-83 s after the restart (median 7 s; the rival rule refuses straights),
 # 1 within 1 s and 0.3 m.
 @pytest.mark.xfail(strict=True, reason="re-localised in every restart, but after 2-3 s of driving, not 1 s: "
@@ -425,7 +427,8 @@ def searched_layouts(build_dir: Path, layout_runs: dict[str, Path]) -> dict[str,
     for layout, run in layout_runs.items():
         d = _out(f"searched_{layout}")
         moved = _offset_start(run, d / "run_in")
-        ini = _ini(d, f"[persist]\nstart_map_hint_radius_m = {HINT_RADIUS_M}\nstart_map_hint_yaw_rad = {HINT_YAW_RAD}\n")
+        ini = _ini(d, f"[persist]\nstart_map_hint_radius_m = {HINT_RADIUS_M}\n"
+                      f"start_map_hint_yaw_rad = {HINT_YAW_RAD}\n")
         r = run_replay(moved, d / "run", seed=1, node=node_binary(build_dir), config=ini,
                        extra_args=["--map", str(REPO_ROOT / "tracks" / f"{layout}.csv")])
         truth = evaluate.load_truth_csv(run / "truth.csv")
@@ -442,7 +445,8 @@ def searched_layouts(build_dir: Path, layout_runs: dict[str, Path]) -> dict[str,
                   f"{rl['local_cones']} matched, rival {rl['rival_matches']}, rms {rl['rms_m']:.3f} m; pose RMSE after "
                   f"the find {rmse:.3f} m ({d})")
         print(report)
-        res[layout] = {"stats": r.stats, "rmse": rmse, "found_s": found_s, "driving_s": found_s - (moving_s - poses.t_s[0]),
+        res[layout] = {"stats": r.stats, "rmse": rmse, "found_s": found_s,
+                       "driving_s": found_s - (moving_s - poses.t_s[0]),
                        "events": (d / "run" / "events.csv").read_text(), "report": report}
     return res
 
@@ -497,7 +501,8 @@ def test_reloc_failed_raises_persist(build_dir: Path, layout_runs: dict[str, Pat
     reloc_failed after [reloc] reloc_max_time_s raises PERSIST (faults.csv, stats.json), the mode stays
     RELOCALISING and no pose is accepted."""
     d = _out("reloc_failed")
-    ini = _ini(d, "[persist]\nstart_map_hint_radius_m = 2\nstart_map_hint_yaw_rad = 0.2\n[reloc]\nreloc_max_time_s = 5\n")
+    ini = _ini(d, "[persist]\nstart_map_hint_radius_m = 2\nstart_map_hint_yaw_rad = 0.2\n"
+                  "[reloc]\nreloc_max_time_s = 5\n")
     r = run_replay(layout_runs["skidpad"], d / "run", seed=1, node=node_binary(build_dir), config=ini,
                    extra_args=["--map", str(REPO_ROOT / "tracks" / "acceleration.csv")])
     rl = r.stats["reloc"]
@@ -553,7 +558,7 @@ def moments(build_dir: Path, closed_lap_run: Path) -> dict[str, dict]:
         run_replay(cut, d / "cut_out", seed=1, node=node, config=_ini(d, "[persist]\ncheckpoint_period_s = 0.5\n"),
                    extra_args=["--checkpoint-dir", str(d / "ck")])
         last = mapfile.read_mapfile(d / "ck" / "checkpoint.map")
-        rows = []
+        rows: list[dict[str, Any]] = []
         for gap_s in (0.0, 0.5, 1.0):
             r = run_replay(closed_lap_run, d / f"resumed_{gap_s}", seed=1, node=node,
                            extra_args=["--resume", str(d / "ck" / "checkpoint.map"), "--resume-skip", str(gap_s)])
@@ -597,8 +602,9 @@ def test_live_kill_and_resume(vcan: Vcan, tmp_path: Path) -> None:  # noqa: F811
     resumes (its log, stats.json persist), keeps every confirmed cone of the last checkpoint, raises no
     PERSIST, and ends cleanly."""
     from harness.dds_io import DdsPeer, unique_domain_id
+    from harness.faults import START_TIMEOUT_S, Feeder
     from harness.suite import make_run
-    from harness.tests.test_live import CONFIG, START_TIMEOUT_S, Feeder
+    from harness.tests.test_live import CONFIG
 
     d = _out("live")
     ck = d / "ck"

@@ -15,6 +15,7 @@ from harness import record, sim
 from harness.__main__ import main as cli
 from harness.mcap_export import ExportError, export_mcap
 from harness.node import node_binary, run_replay
+from harness.track import load_eufs_csv
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -32,7 +33,7 @@ def _read(path: Path) -> dict[str, list[tuple[str, str, int, int, dict]]]:
     out: dict[str, list] = {}
     with path.open("rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
-            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            assert schema is not None and channel.message_encoding == "json" and schema.encoding == "jsonschema"
             json.loads(schema.data)  # every schema is a JSON schema
             out.setdefault(channel.topic, []).append((schema.name, channel.topic, message.log_time,
                                                       message.publish_time, json.loads(message.data)))
@@ -47,7 +48,7 @@ def test_export_reads_back_message_by_message(replayed: tuple[Path, Path], tmp_p
     truth = record.load_truth_csv(run / "truth.csv")
     frames = record.load_cones_jsonl(run / "cones.jsonl")
     poses = ev.load_poses_csv(node_out / "poses.csv")
-    track = record.load_eufs_csv(run / "track.csv")
+    track = load_eufs_csv(run / "track.csv")
     final = ev.load_map_csv(node_out / "map.csv")
     timeline = ev.load_map_timeline_csv(node_out / "map_timeline.csv")
 
@@ -67,8 +68,9 @@ def test_export_reads_back_message_by_message(replayed: tuple[Path, Path], tmp_p
     for f, (schema, _, log_ns, pub_ns, m) in zip(frames, det):
         ent = m["entities"][0]
         assert schema == "foxglove.SceneUpdate" and ent["frame_id"] == "base_footprint_truth"
-        assert log_ns == f.rx_us * 1000 and pub_ns == f.stamp_us * 1000
-        got = np.array([[c["pose"]["position"]["x"], c["pose"]["position"]["y"]] for c in ent["cylinders"]]).reshape(-1, 2)
+        assert f.rx_us is not None and log_ns == f.rx_us * 1000 and pub_ns == f.stamp_us * 1000
+        got = np.array([[c["pose"]["position"]["x"], c["pose"]["position"]["y"]]
+                        for c in ent["cylinders"]]).reshape(-1, 2)
         np.testing.assert_array_equal(got, f.xy_m)
 
     # the track once; the node's map per snapshot and the final map last

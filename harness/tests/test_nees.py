@@ -39,7 +39,8 @@ def short_case(build_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tup
 
 def test_probe_is_the_node(short_case: tuple[nees.NeesFigures, np.ndarray]) -> None:
     fig, series = short_case
-    assert fig.node_match == "yes", "the probe's poses differ from the node's poses.csv: its covariance is not the node's"
+    assert fig.node_match == "yes", ("the probe's poses differ from the node's poses.csv: "
+                                     "its covariance is not the node's")
     assert fig.frames > 300 and np.isfinite(series[10:, 1]).all()
     assert fig.numeric_failures == 0
 

@@ -47,7 +47,7 @@ def test_outputs_and_stats(node: Path, run_dir: Path, tmp_path: Path, algorithm:
     assert len(rows) > 20
     poses = (out / "poses.csv").read_text().splitlines()
     assert poses[0] == "t,x,y,yaw"
-    lines = [l for l in (run_dir / "cones.jsonl").read_text().splitlines() if l.strip()]
+    lines = [ln for ln in (run_dir / "cones.jsonl").read_text().splitlines() if ln.strip()]
     st = r.stats
     c = st["counters"]
     # Every perception line was either processed (one pose row each) or rejected by a counted reason.
@@ -58,7 +58,7 @@ def test_outputs_and_stats(node: Path, run_dir: Path, tmp_path: Path, algorithm:
     assert 0 < st["latency_us"]["median"] <= st["latency_us"]["p99"] <= st["latency_us"]["max"] + 1.0
     assert st["map_landmarks"] == len(rows)
     # Every wheel-speed frame of the log became an odometry sample (steering is present from the start).
-    n_speed = sum(1 for l in (run_dir / "can.log").read_text().splitlines() if " 525#" in l)
+    n_speed = sum(1 for ln in (run_dir / "can.log").read_text().splitlines() if " 525#" in ln)
     assert st["can"]["speeds"] == n_speed
     assert st["can"]["samples"] + st["can"]["speeds_without_steer"] == n_speed
     assert c["odom_accepted"] == st["can"]["samples"]

@@ -280,6 +280,7 @@ def test_oracle_on_a_simulated_run(short_run: tuple[Path, Path]) -> None:
     metrics = json.loads((out_dir / "metrics.json").read_text())
     assert metrics["oracle"]["n_in_radius"] == orc.n_in_radius and metrics["rigid_fit"]["fitted"] is True
     s = metrics["summary"]
+    assert rm.rigid_fit is not None
     assert s["n_in_radius_oracle"] == orc.n_in_radius and s["n_in_radius_fit"] == rm.rigid_fit.n_in_radius
     md = (out_dir / "metrics.md").read_text()
     assert "## Map vs oracle" in md and "after best rigid fit: shift" in md and "physical limit" in md

@@ -7,6 +7,7 @@ import filecmp
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -14,7 +15,15 @@ import numpy as np
 import pytest
 
 from harness import __version__
-from harness.can_codec import IMU_DBC_PATH, VCU_DBC_PATH, CanCodec, SteerSample, WheelSpeedsSample
+from harness.can_codec import (
+    IMU_DBC_PATH,
+    VCU_DBC_PATH,
+    CanCodec,
+    DynamicsSample,
+    SteerSample,
+    WheelSpeedsSample,
+    load_dbc,
+)
 from harness.record import RUN_FILES, load_run, main, write_run
 from harness.sim import SimConfig, SimResult, simulate
 from harness.tests.test_sim import circle_track
@@ -57,12 +66,15 @@ def test_codec_round_trip_and_ids() -> None:
     assert back.rr_radps == pytest.approx(100 * RPM)  # 1 rpm resolution
     steer = codec.decode(codec.encode_steer(0, math.radians(-12.34), angle_request_rad=math.radians(-12.0)))
     assert isinstance(steer, SteerSample)
+    assert steer.angle_max_rad is not None and steer.angle_request_rad is not None
     assert math.degrees(steer.angle_rad) == pytest.approx(-12.3, abs=1e-9)
     assert math.degrees(steer.angle_max_rad) == pytest.approx(21.0)  # the DBC's bound
     assert math.degrees(steer.angle_request_rad) == pytest.approx(-12.0)
     dyn = codec.decode(codec.encode_dynamics(0, math.radians(33.3), 1.25, -3.5))
+    assert isinstance(dyn, DynamicsSample)
     assert math.degrees(dyn.yaw_rate_radps) == pytest.approx(33.3, abs=0.0078125 / 2)
-    assert dyn.accel_long_mps2 == pytest.approx(1.25, abs=0.002) and dyn.accel_lat_mps2 == pytest.approx(-3.5, abs=0.002)
+    assert dyn.accel_long_mps2 == pytest.approx(1.25, abs=0.002)
+    assert dyn.accel_lat_mps2 == pytest.approx(-3.5, abs=0.002)
     assert codec.decode(can.Message(arbitration_id=0x123, data=b"\0", is_extended_id=False)) is None
     assert codec.clip_counts == {}
 
@@ -70,16 +82,26 @@ def test_codec_round_trip_and_ids() -> None:
 def test_codec_clips_and_counts_instead_of_wrapping() -> None:
     codec = CanCodec()
     steer = codec.decode(codec.encode_steer(0, math.radians(30.0)))
+    assert isinstance(steer, SteerSample)
     assert math.degrees(steer.angle_rad) == pytest.approx(21.0)  # clipped to the DBC's max, not wrapped
     wheels = codec.decode(codec.encode_speeds(0, -5.0, 2000 * RPM, 10 * RPM, 10 * RPM))
+    assert isinstance(wheels, WheelSpeedsSample)
     assert wheels.fl_radps == 0.0 and wheels.fr_radps == pytest.approx(1250 * RPM)
     dyn = codec.decode(codec.encode_dynamics(0, math.radians(-400.0)))
+    assert isinstance(dyn, DynamicsSample)
     assert math.degrees(dyn.yaw_rate_radps) == pytest.approx(-256.0)
     assert codec.clip_counts == {"VCU2AI_Steer.ANGLE": 1, "VCU2AI_Steer.ANGLE_REQUEST": 1,
                                  "VCU2AI_Speeds.FL_WHEEL_SPEED": 1, "VCU2AI_Speeds.FR_WHEEL_SPEED": 1,
                                  "AI2LOG_Dynamics2.Yaw_rate_degps": 1}
     with pytest.raises(ValueError):
         codec.encode_steer(0, float("nan"))
+
+
+def signals(db: cantools.database.can.Database, m: can.Message) -> dict[str, Any]:
+    """One frame's signals, decoded with cantools straight from the DBC (not through CanCodec)."""
+    d = db.decode_message(m.arbitration_id, bytes(m.data))
+    assert isinstance(d, dict)
+    return d
 
 
 # --- the run directory ---------------------------------------------------------------------------------------
@@ -95,15 +117,14 @@ def test_can_log_decodes_with_cantools_to_the_values_sent(run_a) -> None:
     res, out = run_a
     lines = (out / "can.log").read_text().splitlines()
     assert lines[0].startswith("(1702570000.") and " vcan0 525#" in lines[0]
-    vcu = cantools.database.load_file(str(VCU_DBC_PATH))
-    imu = cantools.database.load_file(str(IMU_DBC_PATH))
+    vcu, imu = load_dbc(VCU_DBC_PATH), load_dbc(IMU_DBC_PATH)
     msgs = list(can.CanutilsLogReader(str(out / "can.log")))
     assert len(msgs) == len(res.can_frames)
     stamps = np.array([m.timestamp for m in msgs])
     assert np.all(np.diff(stamps) >= 0)
-    speeds = [vcu.decode_message(m.arbitration_id, m.data) for m in msgs if m.arbitration_id == 0x525]
-    steers = [vcu.decode_message(m.arbitration_id, m.data) for m in msgs if m.arbitration_id == 0x523]
-    dyn = [imu.decode_message(m.arbitration_id, m.data) for m in msgs if m.arbitration_id == 0x501]
+    speeds = [signals(vcu, m) for m in msgs if m.arbitration_id == 0x525]
+    steers = [signals(vcu, m) for m in msgs if m.arbitration_id == 0x523]
+    dyn = [signals(imu, m) for m in msgs if m.arbitration_id == 0x501]
     rpm = np.array([[d["FL_WHEEL_SPEED"], d["FR_WHEEL_SPEED"], d["RL_WHEEL_SPEED"], d["RR_WHEEL_SPEED"]]
                     for d in speeds])
     # within the DBC's quantisation: 1 rpm, 0.1 deg, 1/128 deg/s (half a step, plus float slack)

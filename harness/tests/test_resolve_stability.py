@@ -76,7 +76,8 @@ def test_resolves_do_not_turn_the_map(run_dir: Path, build_dir: Path, tmp_path: 
     track = record.load_track_file(run_dir / "track.csv")
     ce = evaluate.evaluate_cones(track, evaluate.load_map_csv(out / "map.csv"), 0.5)
     frac = ce.overall.n_in_radius / len(track.tags)
-    info = f"re-solve turns {['%.3f' % x for x in turns]} deg; final {ce.overall.n_in_radius}/{len(track.tags)} within 0.5 m"
+    info = (f"re-solve turns {['%.3f' % x for x in turns]} deg; "
+            f"final {ce.overall.n_in_radius}/{len(track.tags)} within 0.5 m")
     print(f"\n{info}")
     assert max(abs(x) for x in turns) <= MAX_RESOLVE_TURN_DEG, info
     assert frac >= MIN_FINAL_IN_RADIUS, info

@@ -71,7 +71,8 @@ def test_cases_avoid_the_tuning_seeds_and_span_the_lengths() -> None:
     seeds = [c.run_seed for c in cases] + [t.gen_seed for t in tracks]
     assert not set(seeds) & set(robust.TUNING_SEEDS)
     assert len({c.run_seed for c in cases}) == len(cases)
-    lengths = [t.length_m for t in tracks]
+    lengths = [t.length_m for t in tracks if t.length_m is not None]
+    assert len(lengths) == len(tracks)
     assert all(300.0 <= x < 800.0 for x in lengths) and max(lengths) - min(lengths) > 300.0
     assert [c.run_seed for c in cases[:2]] == [2000, 3000]
     with pytest.raises(robust.RobustError):
@@ -186,8 +187,9 @@ MEASURED_MAP: dict[tuple[str, str], dict[str, object]] = {
     ("map", "fastslam2"): {"met": False, "figures": "in radius per run 0.429-0.993 (median 0.774), off side 2-131; "
                                                     "0 of 7 runs >= 0.98 with 0 off side (after a rigid fit median "
                                                     "0.993: the maps are turned about the start by 0.1-0.5 deg)"},
-    ("map", "ekf"): {"met": False, "figures": "in radius per run 0.474-0.994 (median 0.942), off side 1-80; 0 of 7 runs "
-                                              ">= 0.98 with 0 off side (after a rigid fit median 1.000, worst 0.985)"},
+    ("map", "ekf"): {"met": False, "figures": "in radius per run 0.474-0.994 (median 0.942), off side 1-80; "
+                                              "0 of 7 runs >= 0.98 with 0 off side (after a rigid fit median 1.000, "
+                                              "worst 0.985)"},
     ("pose", "fastslam2"): {"met": False, "figures": "pose RMSE per run 0.41-1.70 m (median 0.59 m)"},
     ("pose", "ekf"): {"met": False, "figures": "pose RMSE per run 0.42-1.20 m (median 0.51 m)"},
 }

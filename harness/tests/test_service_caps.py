@@ -30,8 +30,10 @@ UNIT = REPO_ROOT / "deploy" / "coneslam.service"
 
 def _unit_caps() -> list[str]:
     text = UNIT.read_text()
-    amb = re.search(r"^AmbientCapabilities=(.*)$", text, re.M)[1].split()
-    bound = re.search(r"^CapabilityBoundingSet=(.*)$", text, re.M)[1].split()
+    amb_line = re.search(r"^AmbientCapabilities=(.*)$", text, re.M)
+    bound_line = re.search(r"^CapabilityBoundingSet=(.*)$", text, re.M)
+    assert amb_line is not None and bound_line is not None, f"{UNIT}: no capability lines"
+    amb, bound = amb_line[1].split(), bound_line[1].split()
     assert amb == bound, "the unit's ambient and bounding sets differ"
     assert "NoNewPrivileges=yes" in text and "DynamicUser=yes" in text
     return [c.lower().removeprefix("cap_") for c in amb]

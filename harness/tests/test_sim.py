@@ -13,14 +13,35 @@ import numpy as np
 import pytest
 
 from harness import detmath as dm
-
-from harness.sensors import (RPM_RADPS, PerceptionConfig, SteerSensorConfig, WheelSpeedConfig, YawRateConfig,
-                             perceive, quantise, sample_times_us, simulate_perception, simulate_steer,
-                             simulate_wheel_speeds, simulate_yaw_rate, true_wheel_speeds_mps)
+from harness.sensors import (
+    RPM_RADPS,
+    PerceptionConfig,
+    SteerSensorConfig,
+    WheelSpeedConfig,
+    YawRateConfig,
+    perceive,
+    quantise,
+    sample_times_us,
+    simulate_perception,
+    simulate_steer,
+    simulate_wheel_speeds,
+    simulate_yaw_rate,
+    true_wheel_speeds_mps,
+)
 from harness.sim import SimConfig, SimError, driving_line, simulate
 from harness.track import Track
-from harness.vehicle import (BicycleState, DrivePath, Trajectory, VehicleParams, bicycle_step, make_drive_path,
-                             path_curvature, resample_polyline, speed_profile, yaw_rate_from)
+from harness.vehicle import (
+    BicycleState,
+    DrivePath,
+    Trajectory,
+    VehicleParams,
+    bicycle_step,
+    make_drive_path,
+    path_curvature,
+    resample_polyline,
+    speed_profile,
+    yaw_rate_from,
+)
 
 T0_US = 1_702_570_000_000_000
 
@@ -122,6 +143,7 @@ def test_drive_records_the_true_yaw_rate() -> None:
     steady = tj.v_mps > 9.9
     assert np.median(tj.yaw_rate_radps[steady]) == pytest.approx(tj.v_mps[steady].mean() / 15.0, rel=0.01)
     assert np.median(np.tan(tj.steer_rad[steady])) == pytest.approx((1.53 + k * 100.0) / 15.0, rel=0.02)
+    assert res.yaw_rate is not None
     assert np.allclose(res.yaw_rate.true_radps, np.interp(res.yaw_rate.t_us, tj.t_us, tj.yaw_rate_radps))
 
 
@@ -153,6 +175,7 @@ def test_simulated_lateral_acceleration_stays_within_limit() -> None:
 
 def test_closed_path_is_started_at_the_car_and_driven_in_its_direction() -> None:
     trk = circle_track(15.0)
+    assert trk.line_xy_m is not None
     trk.line_xy_m = trk.line_xy_m[::-1]  # listed clockwise: the start yaw (+x) says counter-clockwise
     line, closed = driving_line(trk)
     assert closed
@@ -162,6 +185,7 @@ def test_closed_path_is_started_at_the_car_and_driven_in_its_direction() -> None
 
 def test_open_path_against_start_direction_is_refused() -> None:
     trk = straight_track()
+    assert trk.line_xy_m is not None
     trk.line_xy_m = trk.line_xy_m[::-1]
     with pytest.raises(SimError):
         simulate(trk, SimConfig())
@@ -295,7 +319,8 @@ def test_perception_range_bearing_noise_matches_config() -> None:
     c, s = math.cos(0.3), math.sin(0.3)
     dr, db = [], []
     for xy, _, truth in frames:
-        true_v = np.column_stack([c * cones[truth, 0] + s * cones[truth, 1], -s * cones[truth, 0] + c * cones[truth, 1]])
+        true_v = np.column_stack([c * cones[truth, 0] + s * cones[truth, 1],
+                                  -s * cones[truth, 0] + c * cones[truth, 1]])
         true_v[:, 0] -= cfg.mount_x_m
         meas = xy.copy()
         meas[:, 0] -= cfg.mount_x_m
@@ -334,7 +359,9 @@ def test_perception_respects_fov_and_range_and_detection_falls_with_range() -> N
 def test_false_positive_rate_and_placement() -> None:
     cfg = PerceptionConfig(false_positives_per_frame=1.5)
     rng = np.random.default_rng(8)
-    counts, radii, bearings = [], [], []
+    counts: list[int] = []
+    radii: list[float] = []
+    bearings: list[float] = []
     for _ in range(4000):
         xy, tags, truth = perceive(0.0, 0.0, 0.0, np.zeros((0, 2)), [], cfg, rng)
         assert np.all(truth == -1)
@@ -384,6 +411,7 @@ def test_different_seeds_give_different_noise_same_drive() -> None:
     a = simulate(trk, SimConfig(seed=1, laps=1))
     b = simulate(trk, SimConfig(seed=2, laps=1))
     assert np.array_equal(a.truth.x_m, b.truth.x_m)  # the drive does not depend on sensor noise
+    assert a.wheel_speeds is not None and b.wheel_speeds is not None
     assert not np.array_equal(a.wheel_speeds.measured_radps, b.wheel_speeds.measured_radps)
     assert [f.tags for f in a.cone_frames] != [f.tags for f in b.cone_frames]
 

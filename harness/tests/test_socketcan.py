@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import queue
 import shutil
 import socket
 import subprocess
@@ -28,10 +27,11 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
-from harness.can_codec import CanCodec
+from harness.can_codec import CanCodec, DynamicsSample, SteerSample, WheelSpeedsSample
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 LOG_ROOT = REPO_ROOT / "out" / "socketcan"
@@ -260,7 +260,7 @@ def _bus(vcan: Vcan):  # noqa: ANN202 - can.BusABC
 
 @dataclass
 class Sent:
-    msg: object   # can.Message
+    msg: can.Message
     before_us: int
     after_us: int
 
@@ -313,12 +313,12 @@ def test_decoded_values_and_stamps(vcan: Vcan, codec: CanCodec, start_probe: Cal
             f"stamp {f['stamp_us']} outside the send window [{s.before_us}, {s.after_us}]")
         ref = codec.decode(msg)  # cantools on the same bytes: the C decode must agree to rounding
         if kind == "steer":
-            assert f["result"] == "steer"
+            assert f["result"] == "steer" and isinstance(ref, SteerSample)
             assert abs(f["steer_rad"] - value) <= steer_lsb_rad / 2 + 1e-12   # half an LSB: the encoder rounds
             assert math.isclose(f["steer_rad"], ref.angle_rad, rel_tol=1e-12, abs_tol=1e-15)
             last_steer_us = f["stamp_us"]
         elif kind == "yaw":
-            assert f["result"] == "yaw_rate"
+            assert f["result"] == "yaw_rate" and isinstance(ref, DynamicsSample)
             assert abs(f["yaw_rate_radps"] - value) <= yaw_lsb_radps / 2 + 1e-12
             assert math.isclose(f["yaw_rate_radps"], ref.yaw_rate_radps, rel_tol=1e-12, abs_tol=1e-15)
             last_yaw_us = f["stamp_us"]
@@ -328,6 +328,7 @@ def test_decoded_values_and_stamps(vcan: Vcan, codec: CanCodec, start_probe: Cal
                 assert f["result"] == "speeds_without_steer"
                 continue
             assert f["result"] == "sample", f
+            assert isinstance(ref, WheelSpeedsSample) and isinstance(value, tuple)
             n_samples += 1
             smp = f["sample"]
             assert smp["stamp_us"] == f["stamp_us"]

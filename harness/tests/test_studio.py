@@ -11,13 +11,16 @@ import math
 import threading
 import time
 from pathlib import Path
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
 import numpy as np
 import pytest
 
 from harness.studio.server import create_app, free_socket
 from harness.track import load_eufs_csv
+
+if TYPE_CHECKING:
+    from playwright.sync_api import Browser, BrowserContext, Page
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 FRAME_BUDGET_MS = 1000.0 / 60.0  # 60 fps
@@ -41,15 +44,22 @@ def studio(tmp_path_factory: pytest.TempPathFactory, build_dir: Path) -> Iterato
     thread.join(10)
 
 
-@pytest.fixture()
-def page(browser, studio):
-    url, _ = studio
+def open_studio_page(browser: Browser, url: str) -> tuple[BrowserContext, Page, list[str]]:
+    """The studio at ``url`` in a fresh 1280x800 context, loaded (body[data-ready]); JavaScript errors on the
+    page collect into the returned list, which the caller asserts empty at the end."""
     ctx = browser.new_context(viewport={"width": 1280, "height": 800})
     pg = ctx.new_page()
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
     pg.goto(url)
     pg.wait_for_selector("body[data-ready='1']", timeout=10000)
+    return ctx, pg, errors
+
+
+@pytest.fixture()
+def page(browser, studio):
+    url, _ = studio
+    ctx, pg, errors = open_studio_page(browser, url)
     yield pg
     ctx.close()
     assert not errors, f"JavaScript errors on the page: {errors}"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from starlette.testclient import TestClient
@@ -15,7 +16,7 @@ from harness.track import load_eufs_csv
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
-SQUARE = {"name": "sq", "car_start": [-2.0, -7.0, 0.0],
+SQUARE: dict[str, Any] = {"name": "sq", "car_start": [-2.0, -7.0, 0.0],
           "cones": [[x, -5.0, "blue"] for x in range(-15, 16, 5)] + [[x, -9.0, "yellow"] for x in range(-19, 20, 5)]}
 
 
@@ -36,14 +37,16 @@ def test_malformed_csv_upload_is_a_clear_400(client: TestClient) -> None:
     assert r.json()["error"] == "bad.csv:2: bad number: could not convert string to float: 'abc'"
     r = client.post("/api/track/parse", json={"name": "t.csv", "text": "tag,x,y\npurple,1,2\ncar_start,0,0,0\n"})
     assert r.status_code == 400 and "unknown tag 'purple'" in r.json()["error"]
-    r = client.post("/api/track/parse", json={"name": "s.csv", "text": "blue,1,2\nblue,5,2\nyellow,1,-2\nyellow,5,-2\n"})
+    r = client.post("/api/track/parse",
+                    json={"name": "s.csv", "text": "blue,1,2\nblue,5,2\nyellow,1,-2\nyellow,5,-2\n"})
     assert r.status_code == 200 and r.json()["track"]["car_start_inferred"] is True  # no car_start row: inferred
     assert r.json()["track"]["car_start"] == [1.0, 0.0, 0.0]
     r = client.post("/api/track/parse", json={"name": "t.txt", "text": "x"})
     assert r.status_code == 400 and "unknown track format" in r.json()["error"]
     r = client.post("/api/track/parse", content=b"{not json", headers={"Content-Type": "application/json"})
     assert r.status_code == 400 and "not JSON" in r.json()["error"]
-    r = client.post("/api/track/parse", content=b'{"name": "a.csv", "text": ""}', headers={"Content-Type": "text/plain"})
+    r = client.post("/api/track/parse", content=b'{"name": "a.csv", "text": ""}',
+                    headers={"Content-Type": "text/plain"})
     assert r.status_code == 400 and "application/json" in r.json()["error"]  # no cross-site simple POSTs
 
 
@@ -107,7 +110,7 @@ def test_drive_socket_records_a_run_that_replays(client: TestClient, tmp_path: P
         ws.send_json({"type": "start", "track": track, "seed": 3})
         assert ws.receive_json()["type"] == "started"
         ws.send_json({"type": "controls", "throttle": "full"})
-        msgs = []
+        msgs: list[dict[str, Any]] = []
         while not any(m.get("type") == "error" for m in msgs):
             msgs.append(ws.receive_json())
         assert "throttle: expected a finite number" in msgs[-1]["message"]
@@ -147,8 +150,9 @@ def test_drive_socket_records_a_run_that_replays(client: TestClient, tmp_path: P
 
 
 def test_drive_session_refuses_an_empty_drive() -> None:
-    from harness.track import Track
     import numpy as np
+
+    from harness.track import Track
     s = DriveSession(Track("t", np.zeros((0, 2)), [], (0.0, 0.0, 0.0)))
     s.advance(0.2)
     with pytest.raises(DriveError, match="drive at least 1 m"):

@@ -28,6 +28,7 @@ from harness.dds_io import loopback_config_xml, loopback_env, unique_domain_id
 from harness.studio.live import LiveFeed
 from harness.studio.server import create_app, free_socket
 from harness.tests.test_socketcan import vcan  # noqa: F401 - the vcan0 fixture
+from harness.tests.test_studio import open_studio_page
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -78,8 +79,8 @@ for line in sys.stdin:
         w["pose"].write(pose(math.nan, 0.0, 0.0, c["stamp_us"]))
         out = {}
     elif op == "status":
-        w["status"].write(dt.Status(header=dt.Header(stamp=dt.Time.from_us(c.get("stamp_us", 1_000_000)), frame_id="map"),
-                                    **c["fields"]))
+        stamp = dt.Time.from_us(c.get("stamp_us", 1_000_000))
+        w["status"].write(dt.Status(header=dt.Header(stamp=stamp, frame_id="map"), **c["fields"]))
         out = {}
     elif op == "status_padded":
         # A valid Status followed by 100 bytes the type does not have: a sample of an unexpected size.
@@ -103,9 +104,10 @@ class Publisher:
         assert json.loads(self._line(30.0)) == {"ready": domain}
 
     def _line(self, timeout_s: float) -> str:
-        assert self.proc.stdout is not None
+        stdout = self.proc.stdout
+        assert stdout is not None
         out: list[str] = []
-        t = threading.Thread(target=lambda: out.append(self.proc.stdout.readline()), daemon=True)
+        t = threading.Thread(target=lambda: out.append(stdout.readline()), daemon=True)
         t.start()
         t.join(timeout_s)
         if not out or not out[0]:
@@ -187,12 +189,7 @@ def studio(tmp_path_factory: pytest.TempPathFactory, build_dir: Path, node_domai
 
 
 def _open_live(browser, url: str):
-    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
-    pg = ctx.new_page()
-    errors: list[str] = []
-    pg.on("pageerror", lambda e: errors.append(str(e)))
-    pg.goto(url)
-    pg.wait_for_selector("body[data-ready='1']", timeout=10000)
+    ctx, pg, errors = open_studio_page(browser, url)
     pg.get_by_test_id("tab-live").click()
     return ctx, pg, errors
 
@@ -224,7 +221,8 @@ def test_no_node_state(browser, tmp_path: Path, build_dir: Path) -> None:
     s = Studio(tmp_path, build_dir, domain)
     try:
         ctx, pg, errors = _open_live(browser, s.url)
-        pg.wait_for_function("document.querySelector('[data-testid=live-state]').dataset.state === 'none'", timeout=15000)
+        pg.wait_for_function("document.querySelector('[data-testid=live-state]').dataset.state === 'none'",
+                             timeout=15000)
         text = pg.get_by_test_id("live-state").text_content()
         assert text.startswith(f"no node seen on DDS domain {domain} (loopback)"), text
         assert pg.get_by_test_id("live-mode").text_content() == "–"
@@ -285,7 +283,8 @@ def test_live_map_pose_status_render(browser, studio: Studio, publisher: Publish
         car = _pixel(pg, cx, cy)
         assert car[0] > 150 and car[1] < 100 and car[2] < 100, car
         # a new status is shown as it comes: a re-localising node with a CAN fault
-        publisher.cmd("status", fields={**STATUS, "backend_mode": 3, "faults": dt.StatusConstants.FAULT_CAN_DOWN | (1 << 13)})
+        faults = dt.StatusConstants.FAULT_CAN_DOWN | (1 << 13)
+        publisher.cmd("status", fields={**STATUS, "backend_mode": 3, "faults": faults})
         pg.wait_for_function("document.querySelector('[data-testid=live-mode]').textContent === 'RELOCALISING'")
         faults = pg.eval_on_selector_all("[data-testid=live-faults] .fault", "els => els.map(e => e.textContent)")
         assert faults == ["bit 13", "CAN_DOWN"]
@@ -317,16 +316,17 @@ def test_bad_samples_are_counted_not_fatal(browser, studio: Studio, publisher: P
     def rejected(reason: str) -> int:
         return feed.rejected.get(reason, 0)
 
-    for reason, send in (("map_capacity", lambda: publisher.cmd("map", cones=[[0.1 * i, 5.0, "blue"] for i in range(12000)])),
+    too_many = [[0.1 * i, 5.0, "blue"] for i in range(12000)]
+    for reason, send in (("map_capacity", lambda: publisher.cmd("map", cones=too_many)),
                          ("map_nonfinite", lambda: publisher.cmd("map", cones=CONES, nan=True)),
                          ("map_frame_id", lambda: publisher.cmd("map", cones=CONES, frame="odom")),
                          ("pose_nonfinite", lambda: publisher.cmd("pose_nan", stamp_us=9_000_000))):
         n = rejected(reason)
         send()
-        until(reason, lambda: rejected(reason) == n + 1)
+        until(reason, lambda reason=reason, n=n: rejected(reason) == n + 1)  # bound now: until() polls
     padded = publisher.cmd("status_padded", fields={**STATUS, "lap": 7})
     assert padded["rc"] == 0, padded
-    until("padded status", lambda: feed.status["fields"]["lap"] == 7)
+    until("padded status", lambda: feed.status is not None and feed.status["fields"]["lap"] == 7)
     truncated = publisher.cmd("status_truncated")
     assert truncated["rc"] < 0, truncated  # DDS_RETCODE_BAD_PARAMETER (-3): refused by the writer
     assert feed.map_version == good_map and len(feed.map) == len(CONES)  # the good map stays
@@ -345,8 +345,8 @@ def test_bad_samples_are_counted_not_fatal(browser, studio: Studio, publisher: P
 
     m0 = feed.malformed["status"]
     feed._take("status", BadThenGood(), feed._on_status)
-    assert feed.malformed["status"] == m0 + 1 and feed.status["fields"]["lap"] == 9
-    assert "rt/slam/status: malformed sample: ValueError: buffer too short" in feed.last_error
+    assert feed.malformed["status"] == m0 + 1 and feed.status is not None and feed.status["fields"]["lap"] == 9
+    assert "rt/slam/status: malformed sample: ValueError: buffer too short" in (feed.last_error or "")
     # the page shows the counts and is still live
     ctx, pg, errors = _open_live(browser, studio.url)
     try:

@@ -20,8 +20,8 @@ from harness.track import (
     Track,
     TrackError,
     boundaries,
-    centre_line,
     centerline,
+    centre_line,
     closest_points_on_polyline,
     cone_counts,
     is_closed,
@@ -214,7 +214,8 @@ starting_pose_front_wing:
 @pytest.mark.parametrize("text, where, message", [
     (GOOD_YAML.replace("  - -1.5", "  - minus"), ":6", "bad number 'minus'"),
     (GOOD_YAML.replace("- - 1.0\n  - 1.5", "- 7.0"), ":2", "cones_left: expected [x, y]"),
-    (GOOD_YAML.replace("- 0.0\n- 0.0\n- 0.0\n", "- 0.0\n- 0.0\n"), ":8", "starting_pose_front_wing: expected [x, y, yaw]"),
+    (GOOD_YAML.replace("- 0.0\n- 0.0\n- 0.0\n", "- 0.0\n- 0.0\n"), ":8",
+     "starting_pose_front_wing: expected [x, y, yaw]"),
     (GOOD_YAML.split("starting_pose_front_wing")[0], "", "no starting_pose_front_wing"),
     ("- just\n- a list\n", ":1", "expected a mapping"),
     ("cones_left: [1, 2\n", ":2", "not valid YAML"),
@@ -304,7 +305,8 @@ def test_simple0_geometry(thesis: dict[str, Track]):
         assert g.max() <= 5.0 + 1e-3
     blue = t.cones_xy_m[t.mask("blue")]
     curve_blue = blue[(blue[:, 0] < -1e-9) | (blue[:, 0] > 30 + 1e-9)]
-    gap_curve = np.hypot(*np.diff(curve_blue[np.argsort(np.arctan2(curve_blue[:, 1] - 9.125, curve_blue[:, 0] - 30))], axis=0).T)
+    around = np.argsort(np.arctan2(curve_blue[:, 1] - 9.125, curve_blue[:, 0] - 30))
+    gap_curve = np.hypot(*np.diff(curve_blue[around], axis=0).T)
     assert np.median(gap_curve[gap_curve < 5]) < 4.0
 
 
@@ -501,7 +503,7 @@ def test_figure_of_eight_without_a_line_is_a_clear_error(path: Path):
 def test_centre_line_from_a_driving_line_is_resampled():
     t = load_eufs_csv(TRACKS / "skidpad.csv")
     line = centerline(t, 1.0)
-    assert np.median(_gaps_m(line, False)) == pytest.approx(1.0, abs=0.01)
+    assert np.median(_gaps_m(line, False)) == pytest.approx(1.0, abs=0.01) and t.line_xy_m is not None
     assert line[0] == pytest.approx(t.line_xy_m[0]) and line[-1] == pytest.approx(t.line_xy_m[-1])
 
 
