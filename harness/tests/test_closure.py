@@ -376,13 +376,9 @@ def test_no_false_closure_beside_the_finger_without_the_start_rule(runs: dict[st
 # ---------------------------------------------------------------------------- 3. a 1000-cone track
 
 
-MEASURED_BIG_EKF = ("EKF front end loses the 2.3 km lap before the closure (41 m off at the return): its "
-                    "probation buffer fills, landmark_capacity_overflow 11014, 405 landmarks created")
-
-
-@pytest.mark.parametrize("algorithm", [
-    "fastslam2",
-    pytest.param("ekf", marks=pytest.mark.xfail(strict=True, reason=f"not met: {MEASURED_BIG_EKF}"), id="ekf")])
+# EKF SLAM met this once its probation buffer stopped filling with tentatives the car had driven past
+# (before: landmark_capacity_overflow 11014, 405 landmarks created, 41 m off at the return).
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_1000_cones_map_without_overflow(runs: dict[str, Path], build_dir: Path, algorithm: str) -> None:
     """One lap of a ~2.3 km, 1000-cone track and on past the start: no landmark the filter wanted is
     refused for want of a slot, nothing the back-end wanted to record is dropped. Latency printed (host
