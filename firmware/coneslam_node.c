@@ -8,8 +8,16 @@
  *
  * Live: SocketCAN odometry and Cyclone DDS cone frames in, map/pose/updates/status out (cs_live.h).
  * Replay: a recorded run directory (docs/formats.md) through the same loop body; writes map.csv, poses.csv,
- * map_timeline.csv, faults.csv, events.csv and stats.json into OUT_DIR. Exit status: 0 on success, 2 for a bad command line or
- * config, 3 for an unusable run directory or a CAN interface / DDS domain that cannot be opened.
+ * map_timeline.csv, faults.csv, events.csv and stats.json into OUT_DIR.
+ *
+ * Exit status, each failure with a message on stderr: 0 on success; 2 for a bad command line or config
+ * file, or a core that refuses to start (cs_slam_init), and live for a start map that cannot be read;
+ * 3 in replay for an unusable run directory (no odometry or no frame in it included), a start map that
+ * cannot be read or that the core refuses, and an output, checkpoint or --save-map file that cannot be
+ * written; 3 live for a CAN interface, DDS domain, recording or output directory that cannot be opened
+ * and outputs that cannot be written at the end (cs_live.h).
+ *
+ * main only sequences: parse_args, load_config, then run_live or run_replay (start, core, run, finish).
  */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
@@ -221,320 +229,343 @@ static bool parse_u64(const char *s, uint64_t *out) {
     return true;
 }
 
-int main(int argc, char **argv) {
-    const char *replay_dir = NULL, *out_dir = NULL, *config_path = NULL, *algo_name = NULL;
-    const char *seed_text = NULL, *can_if = NULL, *domain_text = NULL, *record_dir = NULL;
-    const char *save_map_path = NULL, *map_path = NULL, *ckpt_dir = NULL, *resume_path = NULL;
-    double timeline_s = 1.0, duration_s = 0.0, resume_skip_s = 0.0;
-    bool use_yaw = true, yaw_flag = false, dds_loopback = false, ckpt_flag = false;
-    for (int i = 1; i < argc; i++) {
-        const char *a = argv[i];
-        const char *v = i + 1 < argc ? argv[i + 1] : NULL;
-        if (strcmp(a, "-h") == 0 || strcmp(a, "--help") == 0) {
-            usage(stdout);
-            return 0;
-        } else if (strcmp(a, "--no-yaw-rate") == 0) {
-            use_yaw = false;
-            yaw_flag = true;
-        } else if (strcmp(a, "--dds-loopback") == 0) {
-            dds_loopback = true;
-        } else if (strcmp(a, "--checkpoint") == 0) {
-            ckpt_flag = true;
-        } else if ((strcmp(a, "--save-map") == 0 || strcmp(a, "--map") == 0 || strcmp(a, "--checkpoint-dir") == 0 ||
-                    strcmp(a, "--resume") == 0 || strcmp(a, "--resume-skip") == 0)) {
-            if (v == NULL || v[0] == '\0') {
-                fprintf(stderr, "coneslam-node: %s needs a value\n", a);
-                return 2;
-            }
-            i++;
-            if (strcmp(a, "--save-map") == 0) save_map_path = v;
-            else if (strcmp(a, "--map") == 0) map_path = v;
-            else if (strcmp(a, "--checkpoint-dir") == 0) ckpt_dir = v;
-            else if (strcmp(a, "--resume") == 0) resume_path = v;
-            else {
-                char *end;
-                resume_skip_s = strtod(v, &end);
-                if (*end != 0 || !(resume_skip_s >= 0.0 && resume_skip_s <= 86400.0)) {
-                    fprintf(stderr, "coneslam-node: --resume-skip '%s': expected seconds in [0, 86400]\n", v);
-                    return 2;
-                }
-            }
-        } else if (strcmp(a, "--replay") == 0 || strcmp(a, "--out") == 0 || strcmp(a, "--config") == 0 ||
-                   strcmp(a, "--algorithm") == 0 || strcmp(a, "--seed") == 0 || strcmp(a, "--timeline-period") == 0 ||
-                   strcmp(a, "--can") == 0 || strcmp(a, "--domain") == 0 || strcmp(a, "--record") == 0 ||
-                   strcmp(a, "--duration") == 0) {
-            if (v == NULL) {
-                fprintf(stderr, "coneslam-node: %s needs a value\n", a);
-                return 2;
-            }
-            i++;
-            if (strcmp(a, "--replay") == 0) replay_dir = v;
-            else if (strcmp(a, "--out") == 0) out_dir = v;
-            else if (strcmp(a, "--config") == 0) config_path = v;
-            else if (strcmp(a, "--algorithm") == 0) algo_name = v;
-            else if (strcmp(a, "--seed") == 0) seed_text = v;
-            else if (strcmp(a, "--can") == 0) can_if = v;
-            else if (strcmp(a, "--domain") == 0) domain_text = v;
-            else if (strcmp(a, "--record") == 0) record_dir = v;
-            else if (strcmp(a, "--duration") == 0) {
-                char *end;
-                duration_s = strtod(v, &end);
-                if (*end != 0 || !(duration_s > 0.0 && duration_s <= 1e7)) {
-                    fprintf(stderr, "coneslam-node: --duration '%s': expected seconds > 0\n", v);
-                    return 2;
-                }
-            } else {
-                char *end;
-                timeline_s = strtod(v, &end);
-                if (*end != 0 || !(timeline_s >= 0.0 && timeline_s <= 3600.0)) {
-                    fprintf(stderr, "coneslam-node: --timeline-period '%s': expected seconds in [0, 3600]\n", v);
-                    return 2;
-                }
-            }
-        } else {
-            fprintf(stderr, "coneslam-node: unknown argument '%s' (see --help)\n", a);
-            return 2;
+/* ---- the command line -------------------------------------------------------------------------- */
+
+/* parse_args and the other steps return this to go on, else the process's exit status. */
+#define GO_ON (-1)
+
+/* The command line as given (the config file's values are in cs_node_config_t). */
+typedef struct {
+    const char *replay_dir, *out_dir, *config_path, *algo_name, *seed_text, *can_if, *domain_text, *record_dir;
+    const char *save_map_path, *map_path, *ckpt_dir, *resume_path;
+    double timeline_s, duration_s, resume_skip_s;
+    bool use_yaw, yaw_flag, dds_loopback, ckpt_flag;
+} args_t;
+
+/* Options whose value must not be empty (paths and the resume gap) and the other options with a value. */
+static const char *const k_persist_opts[] = {"--save-map", "--map",         "--checkpoint-dir",
+                                             "--resume",   "--resume-skip", NULL};
+static const char *const k_value_opts[] = {"--replay",    "--out",    "--config",
+                                           "--algorithm", "--seed",   "--timeline-period",
+                                           "--can",       "--domain", "--record",
+                                           "--duration",  NULL};
+
+static bool is_one_of(const char *a, const char *const *names) {
+    for (; *names != NULL; names++) {
+        if (strcmp(a, *names) == 0) {
+            return true;
         }
     }
-    if (replay_dir != NULL && out_dir == NULL) {
+    return false;
+}
+
+/* One option with its value: stores a string, or checks and stores a number of seconds. */
+static int take_value(args_t *a, const char *opt, const char *v) {
+    const struct {
+        const char *name;
+        const char **dst;
+    } strs[] = {
+        {"--save-map", &a->save_map_path},  {"--map", &a->map_path},
+        {"--checkpoint-dir", &a->ckpt_dir}, {"--resume", &a->resume_path},
+        {"--replay", &a->replay_dir},       {"--out", &a->out_dir},
+        {"--config", &a->config_path},      {"--algorithm", &a->algo_name},
+        {"--seed", &a->seed_text},          {"--can", &a->can_if},
+        {"--domain", &a->domain_text},      {"--record", &a->record_dir},
+    };
+    for (size_t k = 0; k < sizeof strs / sizeof strs[0]; k++) {
+        if (strcmp(opt, strs[k].name) == 0) {
+            *strs[k].dst = v;
+            return GO_ON;
+        }
+    }
+    char *end;
+    double x = strtod(v, &end);
+    if (strcmp(opt, "--resume-skip") == 0) {
+        if (*end != 0 || !(x >= 0.0 && x <= 86400.0)) {
+            fprintf(stderr, "coneslam-node: --resume-skip '%s': expected seconds in [0, 86400]\n", v);
+            return 2;
+        }
+        a->resume_skip_s = x;
+    } else if (strcmp(opt, "--duration") == 0) {
+        if (*end != 0 || !(x > 0.0 && x <= 1e7)) {
+            fprintf(stderr, "coneslam-node: --duration '%s': expected seconds > 0\n", v);
+            return 2;
+        }
+        a->duration_s = x;
+    } else { /* --timeline-period */
+        if (*end != 0 || !(x >= 0.0 && x <= 3600.0)) {
+            fprintf(stderr, "coneslam-node: --timeline-period '%s': expected seconds in [0, 3600]\n", v);
+            return 2;
+        }
+        a->timeline_s = x;
+    }
+    return GO_ON;
+}
+
+/* The options that go together (live or replay, --resume-skip with --resume). */
+static int check_combinations(const args_t *a) {
+    if (a->replay_dir != NULL && a->out_dir == NULL) {
         fprintf(stderr, "coneslam-node: --out OUT_DIR is required with --replay\n");
         usage(stderr);
         return 2;
     }
-    if (replay_dir != NULL && (can_if || domain_text || record_dir || duration_s > 0.0 || dds_loopback || ckpt_flag)) {
+    if (a->replay_dir != NULL &&
+        (a->can_if || a->domain_text || a->record_dir || a->duration_s > 0.0 || a->dds_loopback || a->ckpt_flag)) {
         fprintf(stderr, "coneslam-node: --can, --domain, --record, --duration, --dds-loopback and --checkpoint are "
                         "live options; they do not go with --replay\n");
         return 2;
     }
-    if (replay_dir == NULL && resume_path != NULL) {
+    if (a->replay_dir == NULL && a->resume_path != NULL) {
         fprintf(stderr, "coneslam-node: --resume is a replay option (live resumes from [persist] checkpoint_dir)\n");
         return 2;
     }
-    if (resume_path == NULL && resume_skip_s > 0.0) {
+    if (a->resume_path == NULL && a->resume_skip_s > 0.0) {
         fprintf(stderr, "coneslam-node: --resume-skip goes with --resume\n");
         return 2;
     }
+    return GO_ON;
+}
 
-    static cs_node_config_t cfg;
+/* GO_ON, or the exit status: 0 after --help, 2 for a bad command line. */
+static int parse_args(int argc, char **argv, args_t *a) {
+    memset(a, 0, sizeof *a);
+    a->timeline_s = 1.0;
+    a->use_yaw = true;
+    for (int i = 1; i < argc; i++) {
+        const char *opt = argv[i];
+        const char *v = i + 1 < argc ? argv[i + 1] : NULL;
+        if (strcmp(opt, "-h") == 0 || strcmp(opt, "--help") == 0) {
+            usage(stdout);
+            return 0;
+        } else if (strcmp(opt, "--no-yaw-rate") == 0) {
+            a->use_yaw = false;
+            a->yaw_flag = true;
+            continue;
+        } else if (strcmp(opt, "--dds-loopback") == 0) {
+            a->dds_loopback = true;
+            continue;
+        } else if (strcmp(opt, "--checkpoint") == 0) {
+            a->ckpt_flag = true;
+            continue;
+        }
+        bool persist = is_one_of(opt, k_persist_opts);
+        if (!persist && !is_one_of(opt, k_value_opts)) {
+            fprintf(stderr, "coneslam-node: unknown argument '%s' (see --help)\n", opt);
+            return 2;
+        }
+        if (v == NULL || (persist && v[0] == '\0')) {
+            fprintf(stderr, "coneslam-node: %s needs a value\n", opt);
+            return 2;
+        }
+        i++;
+        int rc = take_value(a, opt, v);
+        if (rc != GO_ON) {
+            return rc;
+        }
+    }
+    return check_combinations(a);
+}
+
+/* ---- the config ------------------------------------------------------------------------------------ */
+
+/* The config file (or the defaults), then the command line's overrides. GO_ON or exit status 2. */
+static int load_config(const args_t *a, cs_node_config_t *cfg) {
     char err[CS_CONFIG_ERR_LEN];
-    cs_node_config_default(&cfg);
-    if (config_path != NULL && cs_config_load_file(config_path, &cfg, err, sizeof err) != CS_OK) {
+    cs_node_config_default(cfg);
+    if (a->config_path != NULL && cs_config_load_file(a->config_path, cfg, err, sizeof err) != CS_OK) {
         fprintf(stderr, "coneslam-node: %s\n", err);
         return 2;
     }
-    if (algo_name != NULL) {
-        if (strcmp(algo_name, "fastslam2") == 0) {
-            cfg.algorithm = CS_ALGO_FASTSLAM2;
-        } else if (strcmp(algo_name, "ekf") == 0) {
-            cfg.algorithm = CS_ALGO_EKF;
+    if (a->algo_name != NULL) {
+        if (strcmp(a->algo_name, "fastslam2") == 0) {
+            cfg->algorithm = CS_ALGO_FASTSLAM2;
+        } else if (strcmp(a->algo_name, "ekf") == 0) {
+            cfg->algorithm = CS_ALGO_EKF;
         } else {
-            fprintf(stderr, "coneslam-node: --algorithm '%s': expected fastslam2 or ekf\n", algo_name);
+            fprintf(stderr, "coneslam-node: --algorithm '%s': expected fastslam2 or ekf\n", a->algo_name);
             return 2;
         }
     }
-    if (seed_text != NULL && !parse_u64(seed_text, &cfg.seed)) {
-        fprintf(stderr, "coneslam-node: --seed '%s': expected an unsigned 64-bit integer\n", seed_text);
+    if (a->seed_text != NULL && !parse_u64(a->seed_text, &cfg->seed)) {
+        fprintf(stderr, "coneslam-node: --seed '%s': expected an unsigned 64-bit integer\n", a->seed_text);
         return 2;
     }
-    const char *const paths[3] = {save_map_path, map_path, ckpt_dir};
-    char *const fields[3] = {cfg.save_map, cfg.start_map, cfg.checkpoint_dir};
+    const char *const paths[3] = {a->save_map_path, a->map_path, a->ckpt_dir};
+    char *const fields[3] = {cfg->save_map, cfg->start_map, cfg->checkpoint_dir};
     for (int k = 0; k < 3; k++) {
         if (paths[k] != NULL) {
-            if (strlen(paths[k]) >= sizeof cfg.save_map) {
+            if (strlen(paths[k]) >= sizeof cfg->save_map) {
                 fprintf(stderr, "coneslam-node: '%s': path too long\n", paths[k]);
                 return 2;
             }
-            snprintf(fields[k], sizeof cfg.save_map, "%s", paths[k]);
+            snprintf(fields[k], sizeof cfg->save_map, "%s", paths[k]);
         }
     }
-    if (replay_dir == NULL && (ckpt_flag || ckpt_dir != NULL)) {
-        cfg.checkpoint = true;
+    if (a->replay_dir == NULL && (a->ckpt_flag || a->ckpt_dir != NULL)) {
+        cfg->checkpoint = true;
     }
+    return GO_ON;
+}
 
-    if (replay_dir == NULL) {
-        if (can_if != NULL) {
-            if (strlen(can_if) >= sizeof cfg.can_interface) {
-                fprintf(stderr, "coneslam-node: --can '%s': interface name too long\n", can_if);
-                return 2;
-            }
-            snprintf(cfg.can_interface, sizeof cfg.can_interface, "%s", can_if);
-        }
-        if (domain_text != NULL) {
-            uint64_t d;
-            if (!parse_u64(domain_text, &d) || d > 232) {
-                fprintf(stderr, "coneslam-node: --domain '%s': expected an integer in [0, 232]\n", domain_text);
-                return 2;
-            }
-            cfg.domain_id = (uint32_t)d;
-        }
-        if (record_dir != NULL) {
-            if (strlen(record_dir) >= sizeof cfg.record_dir) {
-                fprintf(stderr, "coneslam-node: --record: path too long\n");
-                return 2;
-            }
-            snprintf(cfg.record_dir, sizeof cfg.record_dir, "%s", record_dir);
-        }
-        if (yaw_flag) {
-            cfg.use_yaw_rate = use_yaw;
-        }
-        cs_live_opts_t lo = {out_dir, config_path, dds_loopback, duration_s};
-        return cs_live_run(&cfg, &lo);
-    }
+/* ---- live ------------------------------------------------------------------------------------------ */
 
-    static cs_replay_t replay;
-    replay.log = stderr;
-    char rerr[4200];
-    if (!cs_replay_load(&replay, replay_dir, &cfg.slam, rerr, sizeof rerr)) {
-        fprintf(stderr, "coneslam-node: unusable run directory: %s\n", rerr);
-        return 3;
+/* The live options into the config, then the live node (cs_live.h) until a signal or the duration. */
+static int run_live(const args_t *a, cs_node_config_t *cfg) {
+    if (a->can_if != NULL) {
+        if (strlen(a->can_if) >= sizeof cfg->can_interface) {
+            fprintf(stderr, "coneslam-node: --can '%s': interface name too long\n", a->can_if);
+            return 2;
+        }
+        snprintf(cfg->can_interface, sizeof cfg->can_interface, "%s", a->can_if);
     }
-    const cs_param_info_t *bad = NULL;
-    if (cs_params_check(&cfg.slam, &bad, err, sizeof err) != CS_OK) {
-        fprintf(stderr, "coneslam-node: parameters after applying %s/meta.json: %s\n", replay_dir, err);
-        cs_replay_free(&replay);
-        return 3;
+    if (a->domain_text != NULL) {
+        uint64_t d;
+        if (!parse_u64(a->domain_text, &d) || d > 232) {
+            fprintf(stderr, "coneslam-node: --domain '%s': expected an integer in [0, 232]\n", a->domain_text);
+            return 2;
+        }
+        cfg->domain_id = (uint32_t)d;
     }
-    cs_pose_t start = replay.have_start ? replay.start : (cs_pose_t){0.0, 0.0, 0.0};
+    if (a->record_dir != NULL) {
+        if (strlen(a->record_dir) >= sizeof cfg->record_dir) {
+            fprintf(stderr, "coneslam-node: --record: path too long\n");
+            return 2;
+        }
+        snprintf(cfg->record_dir, sizeof cfg->record_dir, "%s", a->record_dir);
+    }
+    if (a->yaw_flag) {
+        cfg->use_yaw_rate = a->use_yaw;
+    }
+    cs_live_opts_t lo = {a->out_dir, a->config_path, a->dds_loopback, a->duration_s};
+    return cs_live_run(cfg, &lo);
+}
 
-    /* The start: a checkpoint to resume (--resume), a known map (--map / start_map), or an empty map. */
-    static ctx_t ctx;
-    static persist_info_t pi;
-    pi.start = "none";
-    pi.load_status = 1;
-    pi.save_map = cfg.save_map[0] ? cfg.save_map : NULL;
-    bool persist_used = resume_path != NULL || cfg.start_map[0] || ckpt_dir != NULL || cfg.save_map[0];
-    bool have_known = false, keep_mapping = false;
-    cs_pose_t hint = start;
-    double age_s = 0.0;
-    cs_resume_rules_t rules = {cfg.start_map_hint_radius_m, cfg.start_map_hint_yaw_rad, cfg.resume_max_speed_mps,
-                               cfg.resume_max_yaw_rate_radps};
-    if (resume_path != NULL) {
-        static char msg[8800];
-        pi.start_file = resume_path;
-        cs_resume_t r = cs_checkpoint_read(resume_path, true, g_filebuf, sizeof g_filebuf, &g_known, msg, sizeof msg);
-        if (r == CS_RESUME_OK) {
-            have_known = true;
-            hint = g_known.have_pose ? g_known.pose : start;
-            if (!g_known.have_pose) rules.hint_radius_m = -1.0;
-            age_s = resume_skip_s;
-            keep_mapping = g_known.mode != CS_MODE_LOCALISING;
-            /* What the checkpoint holds is done: the inputs after its stamp (and the restart's gap) follow. */
-            ctx.skip_until_us = g_known.stamp_us + 1 + (int64_t)(resume_skip_s * 1e6);
-            pi.start = "resume";
-            fprintf(stderr, "coneslam-node: resuming from %s (mode %s, %u closures)\n", msg, cs_mode_name(g_known.mode),
-                    g_known.closures);
-        } else {
-            fprintf(stderr, "coneslam-node: resume: %s; starting clean\n", msg);
-            ctx.persist_fault = true;
-            pi.refused = true;
-        }
-    } else if (cfg.start_map[0] != '\0') {
-        cs_mapfile_error_t e;
-        pi.start_file = cfg.start_map;
-        if (cs_mapfile_read_file(cfg.start_map, g_filebuf, sizeof g_filebuf, true, cfg.start_map_cone_var_m2, &g_known,
-                                 &e) != CS_MAPFILE_OK) {
-            fprintf(stderr, "coneslam-node: start map %s: %s (%s)\n", cfg.start_map, e.msg,
-                    cs_mapfile_status_str(e.status));
-            cs_replay_free(&replay);
-            return 3;
-        }
-        have_known = true;
-        keep_mapping = cfg.start_map_keep_mapping;
-        /* The run's own start (its track.csv) is where the car stands; else the map's. */
-        if (replay.have_start) {
-            hint = replay.start;
-        } else if (g_known.have_pose) {
-            hint = g_known.pose;
-        } else {
-            rules.hint_radius_m = -1.0;
-            rules.hint_yaw_rad = 4.0;
-        }
-        pi.start = "map";
-    }
-    if (have_known) {
-        start = hint;
-    }
+/* ---- replay: the start ------------------------------------------------------------------------------ */
 
-    static cs_outputs_t out;
-    if (!cs_outputs_open(&out, out_dir, timeline_s, rerr, sizeof rerr)) {
-        fprintf(stderr, "coneslam-node: %s\n", rerr);
-        cs_replay_free(&replay);
-        return 3;
+/* Where the replay's filter starts and, with a known map, how it is given to the core. */
+typedef struct {
+    cs_pose_t start; /* the filter's start pose */
+    bool have_known; /* g_known holds a map to start on */
+    bool keep_mapping;
+    cs_pose_t hint;
+    double age_s;
+    cs_resume_rules_t rules;
+} replay_start_t;
+
+/* --resume: the checkpoint's map, calibration and pose; an unusable file is set aside and the run starts
+ * clean (with the persistence fault raised). */
+static void start_from_resume(const args_t *a, ctx_t *ctx, persist_info_t *pi, replay_start_t *s) {
+    static char msg[8800];
+    pi->start_file = a->resume_path;
+    cs_resume_t r = cs_checkpoint_read(a->resume_path, true, g_filebuf, sizeof g_filebuf, &g_known, msg, sizeof msg);
+    if (r != CS_RESUME_OK) {
+        fprintf(stderr, "coneslam-node: resume: %s; starting clean\n", msg);
+        ctx->persist_fault = true;
+        pi->refused = true;
+        return;
     }
-    ctx.loop = &g_loop;
-    ctx.out = &out;
-    g_loop.on_frame = frame_hook;
-    g_loop.hook_ctx = &ctx;
-    bool use_yaw_rate = yaw_flag ? use_yaw : cfg.use_yaw_rate;
-    cs_status_t st = cs_node_loop_init(&g_loop, &g_slam, cfg.algorithm, &cfg.slam, start, cfg.seed, use_yaw_rate);
+    s->have_known = true;
+    s->hint = g_known.have_pose ? g_known.pose : s->start;
+    if (!g_known.have_pose) s->rules.hint_radius_m = -1.0;
+    s->age_s = a->resume_skip_s;
+    s->keep_mapping = g_known.mode != CS_MODE_LOCALISING;
+    /* What the checkpoint holds is done: the inputs after its stamp (and the restart's gap) follow. */
+    ctx->skip_until_us = g_known.stamp_us + 1 + (int64_t)(a->resume_skip_s * 1e6);
+    pi->start = "resume";
+    fprintf(stderr, "coneslam-node: resuming from %s (mode %s, %u closures)\n", msg, cs_mode_name(g_known.mode),
+            g_known.closures);
+}
+
+/* --map / [persist] start_map: a map file or a track CSV. false when it cannot be read (exit 3). */
+static bool start_from_map(const cs_node_config_t *cfg, const cs_replay_t *replay, persist_info_t *pi,
+                           replay_start_t *s) {
+    cs_mapfile_error_t e;
+    pi->start_file = cfg->start_map;
+    if (cs_mapfile_read_file(cfg->start_map, g_filebuf, sizeof g_filebuf, true, cfg->start_map_cone_var_m2, &g_known,
+                             &e) != CS_MAPFILE_OK) {
+        fprintf(stderr, "coneslam-node: start map %s: %s (%s)\n", cfg->start_map, e.msg,
+                cs_mapfile_status_str(e.status));
+        return false;
+    }
+    s->have_known = true;
+    s->keep_mapping = cfg->start_map_keep_mapping;
+    /* The run's own start (its track.csv) is where the car stands; else the map's. */
+    if (replay->have_start) {
+        s->hint = replay->start;
+    } else if (g_known.have_pose) {
+        s->hint = g_known.pose;
+    } else {
+        s->rules.hint_radius_m = -1.0;
+        s->rules.hint_yaw_rad = 4.0;
+    }
+    pi->start = "map";
+    return true;
+}
+
+/* The start: a checkpoint to resume (--resume), a known map (--map / start_map), or an empty map.
+ * false when the start map cannot be read. */
+static bool choose_start(const args_t *a, const cs_node_config_t *cfg, const cs_replay_t *replay, ctx_t *ctx,
+                         persist_info_t *pi, replay_start_t *s) {
+    memset(s, 0, sizeof *s);
+    s->start = replay->have_start ? replay->start : (cs_pose_t){0.0, 0.0, 0.0};
+    s->hint = s->start;
+    s->rules = (cs_resume_rules_t){cfg->start_map_hint_radius_m, cfg->start_map_hint_yaw_rad, cfg->resume_max_speed_mps,
+                                   cfg->resume_max_yaw_rate_radps};
+    pi->start = "none";
+    pi->load_status = 1;
+    pi->save_map = cfg->save_map[0] ? cfg->save_map : NULL;
+    if (a->resume_path != NULL) {
+        start_from_resume(a, ctx, pi, s);
+    } else if (cfg->start_map[0] != '\0' && !start_from_map(cfg, replay, pi, s)) {
+        return false;
+    }
+    if (s->have_known) {
+        s->start = s->hint;
+    }
+    return true;
+}
+
+/* ---- replay: the core -------------------------------------------------------------------------------- */
+
+/* The loop and the core at the start pose, then the known map. A checkpoint's map the core refuses starts
+ * the run clean; a start map it refuses ends it. GO_ON, or exit status 2 (core init) or 3 (map refused). */
+static int init_core(const args_t *a, const cs_node_config_t *cfg, const replay_start_t *s, ctx_t *ctx,
+                     persist_info_t *pi) {
+    bool use_yaw_rate = a->yaw_flag ? a->use_yaw : cfg->use_yaw_rate;
+    cs_status_t st = cs_node_loop_init(&g_loop, &g_slam, cfg->algorithm, &cfg->slam, s->start, cfg->seed, use_yaw_rate);
     if (st != CS_OK) {
         fprintf(stderr, "coneslam-node: core init failed: %s\n", cs_status_str(st));
-        cs_replay_free(&replay);
         return 2;
     }
-    if (have_known) {
-        cs_known_map_t km = cs_resume_known_map(&g_known, hint, age_s, &rules, keep_mapping);
-        st = cs_persist_load_map(&g_slam, &km);
-        pi.load_status = (int)st;
-        pi.start_cones = g_known.n_cones;
-        if (st == CS_OK) {
-            fprintf(stderr,
-                    "coneslam-node: known map: %u cones, pose hint (%.2f, %.2f, %.2f) within %.1f m, %.2f rad%s\n",
-                    km.n_cones, hint.x_m, hint.y_m, hint.yaw_rad, km.hint_radius_m, km.hint_yaw_rad,
-                    km.keep_mapping ? ", mapping new cones" : "");
-        } else if (resume_path != NULL) {
-            fprintf(stderr, "coneslam-node: resume: the core refused the checkpoint's map (%s)%s; starting clean\n",
-                    cs_status_str(st), st == CS_E_STATE ? " [this build has no cs_slam_load_map]" : "");
-            ctx.persist_fault = true;
-            st = cs_node_loop_init(&g_loop, &g_slam, cfg.algorithm, &cfg.slam, start, cfg.seed, use_yaw_rate);
-            if (st != CS_OK) {
-                cs_replay_free(&replay);
-                return 2;
-            }
-        } else {
-            fprintf(stderr, "coneslam-node: start map %s: the core refused it (%s)%s\n", cfg.start_map,
-                    cs_status_str(st), st == CS_E_STATE ? " [this build has no cs_slam_load_map]" : "");
-            cs_replay_free(&replay);
-            return 3;
-        }
+    if (!s->have_known) {
+        return GO_ON;
     }
-    if (ckpt_dir != NULL) {
-        char cerr[512];
-        if (!cs_checkpoint_open(&g_ckpt, cfg.checkpoint_dir, cfg.checkpoint_period_s, cerr, sizeof cerr)) {
-            fprintf(stderr, "coneslam-node: %s\n", cerr);
-            cs_replay_free(&replay);
-            return 3;
-        }
-        ctx.ckpt = &g_ckpt;
-        pi.ckpt = &g_ckpt;
+    cs_known_map_t km = cs_resume_known_map(&g_known, s->hint, s->age_s, &s->rules, s->keep_mapping);
+    st = cs_persist_load_map(&g_slam, &km);
+    pi->load_status = (int)st;
+    pi->start_cones = g_known.n_cones;
+    if (st == CS_OK) {
+        fprintf(stderr, "coneslam-node: known map: %u cones, pose hint (%.2f, %.2f, %.2f) within %.1f m, %.2f rad%s\n",
+                km.n_cones, s->hint.x_m, s->hint.y_m, s->hint.yaw_rad, km.hint_radius_m, km.hint_yaw_rad,
+                km.keep_mapping ? ", mapping new cones" : "");
+        return GO_ON;
     }
-    ctx.max_age_us = (int64_t)cfg.max_stamp_age_ms * 1000;
-    ctx.max_lead_us = (int64_t)cfg.max_stamp_lead_ms * 1000;
-    cs_health_config_t hc = cs_node_health_config(&cfg);
-    cs_health_init(&ctx.health, &hc);
-    cs_replay_sink_t sink = {on_can, on_frame, &ctx};
-    cs_replay_run(&replay, &sink);
-    /* The input is over: a back-end solve still in its slices ends and is adopted, so the final map is the
-     * one the next frames would have had (events.csv gets its adoption at the last frame's stamp). */
-    if (cs_slam_finish(&g_slam) == CS_OK && ctx.have_last_frame) {
-        cs_outputs_backend(&out, &g_slam, ctx.last_frame_stamp_us);
-        if (ctx.ckpt != NULL) {
-            (void)cs_checkpoint_frame(ctx.ckpt, &g_slam, ctx.last_frame_stamp_us); /* its adoption's checkpoint */
-        }
+    const char *no_load = st == CS_E_STATE ? " [this build has no cs_slam_load_map]" : "";
+    if (a->resume_path == NULL) {
+        fprintf(stderr, "coneslam-node: start map %s: the core refused it (%s)%s\n", cfg->start_map, cs_status_str(st),
+                no_load);
+        return 3;
     }
-    if (ctx.ckpt != NULL) {
-        cs_checkpoint_close(ctx.ckpt); /* what waits is written before the run ends */
-    }
-    bool saved_ok = true;
-    if (cfg.save_map[0] != '\0') {
-        saved_ok = save_map(cfg.save_map, &g_slam, ctx.have_last_frame ? ctx.last_frame_stamp_us : 0, &pi);
-    }
-    const char *algo = cfg.algorithm == CS_ALGO_EKF ? "ekf" : "fastslam2";
-    cs_outputs_extra_t extra = {&replay.counters, &ctx.health, persist_used ? persist_stats_json : NULL, &pi};
-    bool ok = cs_outputs_finish(&out, out_dir, &g_loop, &extra, algo, cfg.seed, rerr, sizeof rerr);
-    if (!ok) {
-        fprintf(stderr, "coneslam-node: %s\n", rerr);
-    }
+    fprintf(stderr, "coneslam-node: resume: the core refused the checkpoint's map (%s)%s; starting clean\n",
+            cs_status_str(st), no_load);
+    ctx->persist_fault = true;
+    st = cs_node_loop_init(&g_loop, &g_slam, cfg->algorithm, &cfg->slam, s->start, cfg->seed, use_yaw_rate);
+    return st == CS_OK ? GO_ON : 2;
+}
+
+/* ---- replay: the end ----------------------------------------------------------------------------------- */
+
+static void print_summary(const char *algo) {
     const cs_counters_t *c = cs_slam_counters(&g_slam);
     fprintf(stderr,
             "coneslam-node: %s: %llu frames (%llu rejected), %llu odometry samples, map %u cones; update latency "
@@ -543,15 +574,117 @@ int main(int argc, char **argv) {
             (unsigned long long)c->odom_accepted, cs_slam_map_count(&g_slam),
             cs_latency_quantile_us(&g_loop.frame_latency, 0.5), cs_latency_quantile_us(&g_loop.frame_latency, 0.99),
             cs_latency_max_us(&g_loop.frame_latency));
-    int rc = ok && saved_ok ? 0 : 3;
+}
+
+/* The input is over: finish the back-end, the checkpoints, the map file, map.csv and stats.json; the exit
+ * status (3 when an output failed or the run directory gave no odometry or no frame). */
+static int finish_replay(const args_t *a, const cs_node_config_t *cfg, const cs_replay_t *replay, ctx_t *ctx,
+                         persist_info_t *pi, bool persist_used) {
+    /* A back-end solve still in its slices ends and is adopted, so the final map is the one the next frames
+     * would have had (events.csv gets its adoption at the last frame's stamp). */
+    if (cs_slam_finish(&g_slam) == CS_OK && ctx->have_last_frame) {
+        cs_outputs_backend(ctx->out, &g_slam, ctx->last_frame_stamp_us);
+        if (ctx->ckpt != NULL) {
+            (void)cs_checkpoint_frame(ctx->ckpt, &g_slam, ctx->last_frame_stamp_us); /* its adoption's checkpoint */
+        }
+    }
+    if (ctx->ckpt != NULL) {
+        cs_checkpoint_close(ctx->ckpt); /* what waits is written before the run ends */
+    }
+    bool saved_ok = true;
+    if (cfg->save_map[0] != '\0') {
+        saved_ok = save_map(cfg->save_map, &g_slam, ctx->have_last_frame ? ctx->last_frame_stamp_us : 0, pi);
+    }
+    const char *algo = cfg->algorithm == CS_ALGO_EKF ? "ekf" : "fastslam2";
+    cs_outputs_extra_t extra = {&replay->counters, &ctx->health, persist_used ? persist_stats_json : NULL, pi};
+    char err[4200];
+    bool ok = cs_outputs_finish(ctx->out, a->out_dir, &g_loop, &extra, algo, cfg->seed, err, sizeof err);
+    if (!ok) {
+        fprintf(stderr, "coneslam-node: %s\n", err);
+    }
+    print_summary(algo);
     if (ok && g_loop.can.counters.samples == 0) {
         fprintf(stderr, "coneslam-node: unusable run directory: no odometry could be decoded from %s/can.log\n",
-                replay_dir);
-        rc = 3;
-    } else if (ok && c->frames_accepted == 0) {
-        fprintf(stderr, "coneslam-node: unusable run directory: no perception frame could be processed\n");
-        rc = 3;
+                a->replay_dir);
+        return 3;
     }
+    if (ok && cs_slam_counters(&g_slam)->frames_accepted == 0) {
+        fprintf(stderr, "coneslam-node: unusable run directory: no perception frame could be processed\n");
+        return 3;
+    }
+    return ok && saved_ok ? 0 : 3;
+}
+
+/* ---- replay ------------------------------------------------------------------------------------------- */
+
+/* Replays a run directory through the loop into the outputs. One cleanup path: the outputs (when the run
+ * ended before cs_outputs_finish) and the loaded run. */
+static int run_replay(const args_t *a, cs_node_config_t *cfg) {
+    static cs_replay_t replay;
+    static ctx_t ctx;
+    static persist_info_t pi;
+    static cs_outputs_t out;
+    char err[4200];
+    replay.log = stderr;
+    if (!cs_replay_load(&replay, a->replay_dir, &cfg->slam, err, sizeof err)) {
+        fprintf(stderr, "coneslam-node: unusable run directory: %s\n", err);
+        return 3;
+    }
+    int rc = 3;
+    const cs_param_info_t *bad = NULL;
+    replay_start_t start;
+    char perr[CS_CONFIG_ERR_LEN];
+    if (cs_params_check(&cfg->slam, &bad, perr, sizeof perr) != CS_OK) {
+        fprintf(stderr, "coneslam-node: parameters after applying %s/meta.json: %s\n", a->replay_dir, perr);
+        goto done;
+    }
+    if (!choose_start(a, cfg, &replay, &ctx, &pi, &start)) {
+        goto done;
+    }
+    if (!cs_outputs_open(&out, a->out_dir, a->timeline_s, err, sizeof err)) {
+        fprintf(stderr, "coneslam-node: %s\n", err);
+        goto done;
+    }
+    ctx.loop = &g_loop;
+    ctx.out = &out;
+    g_loop.on_frame = frame_hook;
+    g_loop.hook_ctx = &ctx;
+    if ((rc = init_core(a, cfg, &start, &ctx, &pi)) != GO_ON) {
+        goto done;
+    }
+    rc = 3;
+    if (a->ckpt_dir != NULL) {
+        char cerr[512];
+        if (!cs_checkpoint_open(&g_ckpt, cfg->checkpoint_dir, cfg->checkpoint_period_s, cerr, sizeof cerr)) {
+            fprintf(stderr, "coneslam-node: %s\n", cerr);
+            goto done;
+        }
+        ctx.ckpt = &g_ckpt;
+        pi.ckpt = &g_ckpt;
+    }
+    ctx.max_age_us = (int64_t)cfg->max_stamp_age_ms * 1000;
+    ctx.max_lead_us = (int64_t)cfg->max_stamp_lead_ms * 1000;
+    cs_health_config_t hc = cs_node_health_config(cfg);
+    cs_health_init(&ctx.health, &hc);
+    cs_replay_sink_t sink = {on_can, on_frame, &ctx};
+    cs_replay_run(&replay, &sink);
+    bool persist_used = a->resume_path != NULL || cfg->start_map[0] || a->ckpt_dir != NULL || cfg->save_map[0];
+    rc = finish_replay(a, cfg, &replay, &ctx, &pi, persist_used);
+done:
+    cs_outputs_close(&out); /* nothing left after cs_outputs_finish; the files of a run that ended early */
     cs_replay_free(&replay);
     return rc;
+}
+
+int main(int argc, char **argv) {
+    static cs_node_config_t cfg;
+    args_t a;
+    int rc = parse_args(argc, argv, &a);
+    if (rc == GO_ON) {
+        rc = load_config(&a, &cfg);
+    }
+    if (rc != GO_ON) {
+        return rc;
+    }
+    return a.replay_dir == NULL ? run_live(&a, &cfg) : run_replay(&a, &cfg);
 }

@@ -139,106 +139,158 @@ static double rd_f64(cs_rd_t *r) {
 /* The five sequences of ConeArrayWithCovariance, in field order, and the tag each carries. */
 static const cs_tag_t k_seq_tags[5] = {CS_TAG_BLUE, CS_TAG_YELLOW, CS_TAG_ORANGE, CS_TAG_BIG_ORANGE, CS_TAG_UNKNOWN};
 
-cs_dds_reject_t cs_dds_decode_cones(const uint8_t *cdr, size_t len, const cs_dds_limits_t *limits,
-                                    cs_time_us_t now_us, cs_frame_t *out, cs_cone_obs_t *buf, uint32_t cap) {
-    if (cdr == NULL || len < 4 || limits == NULL || out == NULL || (buf == NULL && cap > 0)) {
-        return CS_DDS_REJECT_MALFORMED;
-    }
+/* The encapsulation header: byte order and XCDR version. false for any other representation (parameter
+ * lists, delimited: not this type). */
+static bool rd_open(const uint8_t *cdr, size_t len, cs_rd_t *r) {
     const uint16_t enc = (uint16_t)((uint16_t)cdr[0] << 8 | cdr[1]);
-    cs_rd_t r = {cdr + 4, len - 4, 0, 8, false, false, true};
+    *r = (cs_rd_t){cdr + 4, len - 4, 0, 8, false, false, true};
     switch (enc) {
-    case 0x0000: break;                                       /* CDR_BE */
-    case 0x0001: r.le = true; break;                          /* CDR_LE */
-    case 0x0006: r.xcdr2 = true; r.align8 = 4; break;         /* CDR2_BE (final types: plain) */
-    case 0x0007: r.xcdr2 = true; r.align8 = 4; r.le = true; break; /* CDR2_LE */
-    default: return CS_DDS_REJECT_MALFORMED;                  /* parameter lists, delimited: not this type */
+    case 0x0000: return true;               /* CDR_BE */
+    case 0x0001: r->le = true; return true; /* CDR_LE */
+    case 0x0006:
+        r->xcdr2 = true;
+        r->align8 = 4;
+        return true; /* CDR2_BE (final types: plain) */
+    case 0x0007:
+        r->xcdr2 = true;
+        r->align8 = 4;
+        r->le = true;
+        return true; /* CDR2_LE */
+    default: return false;
     }
+}
 
-    /* header: Time stamp {int32 sec; uint32 nanosec}, string frame_id (length incl. the terminator) */
-    const int32_t sec = (int32_t)rd_u32(&r);
-    const uint32_t nanosec = rd_u32(&r);
-    const uint32_t id_len = rd_u32(&r);
-    if (!r.ok || id_len == 0 || id_len > r.len - r.pos || r.p[r.pos + id_len - 1] != 0) {
-        return CS_DDS_REJECT_MALFORMED;
-    }
-    const char *frame_id = (const char *)(r.p + r.pos);
-    const size_t frame_id_chars = id_len - 1u;
-    r.pos += id_len;
-    if (nanosec >= 1000000000u) {
-        return CS_DDS_REJECT_MALFORMED;
-    }
+/* The message header: Time stamp {int32 sec; uint32 nanosec}, string frame_id (length incl. the
+ * terminator, which must be there). false when malformed. */
+typedef struct {
+    int32_t sec;
+    uint32_t nanosec;
+    const char *frame_id;
+    size_t frame_id_chars;
+} cs_rd_header_t;
 
-    bool over_cap = false, nonfinite = false, far = false;
-    uint32_t n = 0;
-    const double r2_max = limits->max_range_m * limits->max_range_m;
-    for (int s = 0; s < 5; s++) {
-        if (r.xcdr2) {
-            (void)rd_u32(&r); /* DHEADER of a sequence of structs: its byte size; every read is checked anyway */
+static bool rd_header(cs_rd_t *r, cs_rd_header_t *h) {
+    h->sec = (int32_t)rd_u32(r);
+    h->nanosec = rd_u32(r);
+    const uint32_t id_len = rd_u32(r);
+    if (!r->ok || id_len == 0 || id_len > r->len - r->pos || r->p[r->pos + id_len - 1] != 0) {
+        return false;
+    }
+    h->frame_id = (const char *)(r->p + r->pos);
+    h->frame_id_chars = id_len - 1u;
+    r->pos += id_len;
+    return h->nanosec < 1000000000u;
+}
+
+/* What the five cone sequences held beyond what fits or is valid (each judged after the whole sample). */
+typedef struct {
+    uint32_t n; /* cones written to buf */
+    bool over_cap;
+    bool nonfinite;
+    bool far;
+} cs_rd_cones_t;
+
+/* One sequence's count cones into buf from c->n on (7 doubles each: x, y, z, 4 covariances). */
+static void rd_cones(cs_rd_t *r, uint32_t count, cs_tag_t tag, double r2_max, cs_cone_obs_t *buf, cs_rd_cones_t *c) {
+    for (uint32_t i = 0; i < count; i++) {
+        double v[7];
+        for (int k = 0; k < 7; k++) {
+            v[k] = rd_f64(r);
+            if (!isfinite(v[k])) {
+                c->nonfinite = true;
+            }
         }
-        const uint32_t count = rd_u32(&r);
-        if (!r.ok) {
-            return CS_DDS_REJECT_MALFORMED;
+        if (v[0] * v[0] + v[1] * v[1] > r2_max) {
+            c->far = true;
+        }
+        buf[c->n].x_m = v[0];
+        buf[c->n].y_m = v[1];
+        buf[c->n].tag = tag;
+        c->n++;
+    }
+}
+
+/* The five sequences of ConeArrayWithCovariance, in field order, into buf[0..cap). false when malformed;
+ * a sequence that does not fit is skipped whole (over_cap) and so is every one after it. */
+static bool rd_sequences(cs_rd_t *r, double max_range_m, cs_cone_obs_t *buf, uint32_t cap, cs_rd_cones_t *c) {
+    const double r2_max = max_range_m * max_range_m;
+    *c = (cs_rd_cones_t){0, false, false, false};
+    for (int s = 0; s < 5; s++) {
+        if (r->xcdr2) {
+            (void)rd_u32(r); /* DHEADER of a sequence of structs: its byte size; every read is checked anyway */
+        }
+        const uint32_t count = rd_u32(r);
+        if (!r->ok) {
+            return false;
         }
         if (count == 0) {
             continue;
         }
         /* Enough bytes for count cones? (Each cone is 7 doubles; only the first one may need alignment.) */
-        if (!rd_align(&r, r.align8) || (r.len - r.pos) / CS_DDS_CONE_CDR_BYTES < count) {
-            return CS_DDS_REJECT_MALFORMED;
+        if (!rd_align(r, r->align8) || (r->len - r->pos) / CS_DDS_CONE_CDR_BYTES < count) {
+            return false;
         }
-        if (over_cap || count > cap - n) {
-            over_cap = true;
-            r.pos += (size_t)count * CS_DDS_CONE_CDR_BYTES; /* checked above */
+        if (c->over_cap || count > cap - c->n) {
+            c->over_cap = true;
+            r->pos += (size_t)count * CS_DDS_CONE_CDR_BYTES; /* checked above */
             continue;
         }
-        for (uint32_t i = 0; i < count; i++) {
-            double v[7];
-            for (int k = 0; k < 7; k++) {
-                v[k] = rd_f64(&r);
-                if (!isfinite(v[k])) {
-                    nonfinite = true;
-                }
-            }
-            if (v[0] * v[0] + v[1] * v[1] > r2_max) {
-                far = true;
-            }
-            buf[n].x_m = v[0];
-            buf[n].y_m = v[1];
-            buf[n].tag = k_seq_tags[s];
-            n++;
-        }
-        if (!r.ok) {
-            return CS_DDS_REJECT_MALFORMED;
+        rd_cones(r, count, k_seq_tags[s], r2_max, buf, c);
+        if (!r->ok) {
+            return false;
         }
     }
+    return true;
+}
 
-    if (over_cap) {
+/* A well-formed sample's verdict, in the documented order: capacity, frame id, age, lead, non-finite
+ * values, range. */
+static cs_dds_reject_t judge(const cs_dds_limits_t *limits, const cs_rd_header_t *h, const cs_rd_cones_t *c,
+                             cs_time_us_t now_us) {
+    if (c->over_cap) {
         return CS_DDS_REJECT_CAPACITY;
     }
     const char *want = limits->expected_frame_id;
     if (want != NULL && want[0] != 0) {
         size_t want_len = strlen(want);
-        if (want_len != frame_id_chars || memcmp(want, frame_id, want_len) != 0) {
+        if (want_len != h->frame_id_chars || memcmp(want, h->frame_id, want_len) != 0) {
             return CS_DDS_REJECT_FRAME_ID;
         }
     }
-    const cs_time_us_t stamp_us = cs_dds_stamp_to_us(sec, nanosec);
+    const cs_time_us_t stamp_us = cs_dds_stamp_to_us(h->sec, h->nanosec);
     if (limits->max_age_us > 0 && now_us - stamp_us > limits->max_age_us) {
         return CS_DDS_REJECT_TOO_OLD;
     }
     if (limits->max_future_us >= 0 && stamp_us - now_us > limits->max_future_us) {
         return CS_DDS_REJECT_FUTURE;
     }
-    if (nonfinite) {
+    if (c->nonfinite) {
         return CS_DDS_REJECT_NONFINITE;
     }
-    if (far) {
+    if (c->far) {
         return CS_DDS_REJECT_RANGE;
     }
-    out->stamp_us = stamp_us;
-    out->n_cones = n;
-    out->cones = buf;
     return CS_DDS_REJECT_NONE;
+}
+
+cs_dds_reject_t cs_dds_decode_cones(const uint8_t *cdr, size_t len, const cs_dds_limits_t *limits, cs_time_us_t now_us,
+                                    cs_frame_t *out, cs_cone_obs_t *buf, uint32_t cap) {
+    if (cdr == NULL || len < 4 || limits == NULL || out == NULL || (buf == NULL && cap > 0)) {
+        return CS_DDS_REJECT_MALFORMED;
+    }
+    cs_rd_t r;
+    cs_rd_header_t h;
+    cs_rd_cones_t c;
+    if (!rd_open(cdr, len, &r) || !rd_header(&r, &h) || !rd_sequences(&r, limits->max_range_m, buf, cap, &c)) {
+        return CS_DDS_REJECT_MALFORMED;
+    }
+    cs_dds_reject_t verdict = judge(limits, &h, &c, now_us);
+    if (verdict == CS_DDS_REJECT_NONE) {
+        out->stamp_us = cs_dds_stamp_to_us(h.sec, h.nanosec);
+        out->n_cones = c.n;
+        out->cones = buf;
+    }
+    return verdict;
 }
 
 /* ---- open / close ------------------------------------------------------------------------------- */
@@ -280,12 +332,192 @@ static const char *domain_hint(uint32_t domain_id) {
     return domain_id > 232u ? " (domain ids are 0..232 with the default port mapping)" : "";
 }
 
-#define CS_DDS_FAIL(...)                          \
-    do {                                          \
-        snprintf(err, err_len, __VA_ARGS__);      \
-        cs_dds_close(d);                          \
-        return st;                                \
-    } while (0)
+/* The config's checks and copies into d: frame ids, limits. false with err set when a value is out of range
+ * (cs_dds_open returns CS_E_ARG); nothing is created yet, so there is nothing to undo. */
+static bool take_config(cs_dds_t *d, uint32_t domain_id, const cs_dds_config_t *c, char *err, size_t err_len) {
+    if (!copy_id(d->expected_frame_id, c->expected_frame_id, "expected_frame_id", err, err_len) ||
+        !copy_id(d->map_frame_id, c->map_frame_id, "map_frame_id", err, err_len) ||
+        !copy_id(d->base_frame_id, c->base_frame_id, "base_frame_id", err, err_len)) {
+        return false;
+    }
+    if (!(c->max_range_m > 0.0 && c->max_range_m < 1.0e6)) {
+        snprintf(err, err_len, "dds: max_range_m = %g must be in (0, 1e6) m", c->max_range_m);
+        return false;
+    }
+    if (c->cones_depth < 1 || c->cones_depth > 64) {
+        snprintf(err, err_len, "dds: cones_depth = %u must be in 1..64", c->cones_depth);
+        return false;
+    }
+    if (c->updates_depth < 1 || c->updates_depth > 1024) {
+        snprintf(err, err_len, "dds: updates_depth = %u must be in 1..1024", c->updates_depth);
+        return false;
+    }
+    d->max_range_m = c->max_range_m;
+    d->max_age_us = c->max_age_us;
+    d->max_future_us = c->max_future_us;
+    d->domain_id = domain_id;
+    return true;
+}
+
+/* The domain (only with a Cyclone configuration of our own) and the participant. */
+static bool create_participant(cs_dds_t *d, uint32_t domain_id, const char *cyclone_xml, char *err, size_t err_len) {
+    dds_return_t rc;
+    if (cyclone_xml != NULL) {
+        d->domain = dds_create_domain(domain_id, cyclone_xml);
+        if (d->domain < 0) {
+            rc = d->domain;
+            d->domain = 0;
+            snprintf(err, err_len, "dds: domain %u with the given Cyclone configuration: %s%s", domain_id,
+                     dds_strretcode(rc), domain_hint(domain_id));
+            return false;
+        }
+    }
+    d->participant = dds_create_participant(domain_id, NULL, NULL);
+    if (d->participant < 0) {
+        rc = d->participant;
+        d->participant = 0;
+        snprintf(err, err_len, "dds: participant on domain %u: %s%s (check CYCLONEDDS_URI)", domain_id,
+                 dds_strretcode(rc), domain_hint(domain_id));
+        return false;
+    }
+    return true;
+}
+
+/* The five topics, in the order they were always created (they live under the participant). */
+enum {
+    TOPIC_CONES,
+    TOPIC_MAP,
+    TOPIC_UPDATES,
+    TOPIC_POSE,
+    TOPIC_STATUS,
+    TOPIC_COUNT
+};
+
+static bool create_topics(cs_dds_t *d, const char *cones_topic, dds_entity_t topics[TOPIC_COUNT], char *err,
+                          size_t err_len) {
+    const struct {
+        const dds_topic_descriptor_t *desc;
+        const char *name;
+    } t[TOPIC_COUNT] = {
+        {&eufs_msgs_msg_dds__ConeArrayWithCovariance__desc, cones_topic},
+        {&eufs_msgs_msg_dds__ConeArrayWithCovariance__desc, CS_DDS_TOPIC_MAP},
+        {&coneslam_msgs_msg_dds__ConeUpdateArray__desc, CS_DDS_TOPIC_MAP_UPDATES},
+        {&nav_msgs_msg_dds__Odometry__desc, CS_DDS_TOPIC_POSE},
+        {&coneslam_msgs_msg_dds__Status__desc, CS_DDS_TOPIC_STATUS},
+    };
+    for (int i = 0; i < TOPIC_COUNT; i++) {
+        topics[i] = dds_create_topic(d->participant, t[i].desc, t[i].name, NULL, NULL);
+        if (topics[i] < 0) {
+            snprintf(err, err_len, "dds: topic %s: %s", t[i].name, dds_strretcode(topics[i]));
+            return false;
+        }
+    }
+    return true;
+}
+
+/* The cone reader: best effort, volatile, keep-last depth, XCDR1 or XCDR2; its data-available listener
+ * writes the eventfd the loop polls. */
+static bool create_reader(cs_dds_t *d, dds_entity_t topic, const char *cones_topic, uint32_t depth, char *err,
+                          size_t err_len) {
+    d->event_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+    if (d->event_fd < 0) {
+        snprintf(err, err_len, "dds: eventfd: %s", strerror(errno));
+        return false;
+    }
+    d->listener = dds_create_listener((void *)(intptr_t)d->event_fd);
+    dds_lset_data_available(d->listener, on_data_available);
+
+    dds_qos_t *q = dds_create_qos();
+    dds_qset_reliability(q, DDS_RELIABILITY_BEST_EFFORT, 0);
+    dds_qset_durability(q, DDS_DURABILITY_VOLATILE);
+    dds_qset_history(q, DDS_HISTORY_KEEP_LAST, (int32_t)depth);
+    const dds_data_representation_id_t reps[2] = {DDS_DATA_REPRESENTATION_XCDR1, DDS_DATA_REPRESENTATION_XCDR2};
+    dds_qset_data_representation(q, 2, reps);
+    d->rd_cones = dds_create_reader(d->participant, topic, q, d->listener);
+    dds_delete_qos(q);
+    if (d->rd_cones < 0) {
+        dds_return_t rc = d->rd_cones;
+        d->rd_cones = 0;
+        snprintf(err, err_len, "dds: reader on %s: %s", cones_topic, dds_strretcode(rc));
+        return false;
+    }
+    return true;
+}
+
+/* The four writers (QoS table in cs_dds.h). */
+static bool create_writers(cs_dds_t *d, const dds_entity_t topics[TOPIC_COUNT], uint32_t updates_depth, char *err,
+                           size_t err_len) {
+    const struct {
+        dds_entity_t *wr;
+        dds_entity_t topic;
+        const char *name;
+        dds_durability_kind_t durability;
+        int32_t depth;
+    } w[4] = {
+        {&d->wr_map, topics[TOPIC_MAP], CS_DDS_TOPIC_MAP, DDS_DURABILITY_TRANSIENT_LOCAL, 1},
+        {&d->wr_updates, topics[TOPIC_UPDATES], CS_DDS_TOPIC_MAP_UPDATES, DDS_DURABILITY_VOLATILE,
+         (int32_t)updates_depth},
+        {&d->wr_pose, topics[TOPIC_POSE], CS_DDS_TOPIC_POSE, DDS_DURABILITY_VOLATILE, 1},
+        {&d->wr_status, topics[TOPIC_STATUS], CS_DDS_TOPIC_STATUS, DDS_DURABILITY_TRANSIENT_LOCAL, 1},
+    };
+    for (int i = 0; i < 4; i++) {
+        dds_qos_t *q = writer_qos(w[i].durability, w[i].depth);
+        *w[i].wr = dds_create_writer(d->participant, w[i].topic, q, NULL);
+        dds_delete_qos(q);
+        if (*w[i].wr < 0) {
+            dds_return_t rc = *w[i].wr;
+            *w[i].wr = 0;
+            snprintf(err, err_len, "dds: writer on %s: %s", w[i].name, dds_strretcode(rc));
+            return false;
+        }
+    }
+    return true;
+}
+
+/* The waitset cs_dds_wait() blocks on: the reader's read condition and a guard for cs_dds_wake(). */
+static bool create_waitset(cs_dds_t *d, char *err, size_t err_len) {
+    dds_return_t rc;
+    d->waitset = dds_create_waitset(d->participant);
+    if (d->waitset < 0) {
+        rc = d->waitset;
+        d->waitset = 0;
+        snprintf(err, err_len, "dds: waitset: %s", dds_strretcode(rc));
+        return false;
+    }
+    d->readcond = dds_create_readcondition(d->rd_cones, DDS_ANY_STATE);
+    d->guard = dds_create_guardcondition(d->participant);
+    if (d->readcond < 0 || d->guard < 0) {
+        snprintf(err, err_len, "dds: read/guard condition: %s",
+                 dds_strretcode(d->readcond < 0 ? d->readcond : d->guard));
+        return false;
+    }
+    if ((rc = dds_waitset_attach(d->waitset, d->readcond, CS_DDS_WAIT_CONES)) < 0 ||
+        (rc = dds_waitset_attach(d->waitset, d->guard, CS_DDS_WAIT_WOKEN)) < 0) {
+        snprintf(err, err_len, "dds: waitset attach: %s", dds_strretcode(rc));
+        return false;
+    }
+    return true;
+}
+
+/* The send messages: fixed parts set once, sequences point into cs_dds_t, nothing is released. */
+static void bind_messages(cs_dds_t *d) {
+    d->map_msg.header.frame_id = d->map_frame_id;
+    dds_sequence_eufs_msgs_msg_dds__ConeWithCovariance_ *seqs[5] = {&d->map_msg.blue_cones, &d->map_msg.yellow_cones,
+                                                                    &d->map_msg.orange_cones,
+                                                                    &d->map_msg.big_orange_cones,
+                                                                    &d->map_msg.unknown_color_cones};
+    for (int s = 0; s < 5; s++) {
+        seqs[s]->_buffer = d->map_cones;
+        seqs[s]->_release = false;
+    }
+    d->updates_msg.header.frame_id = d->map_frame_id;
+    d->updates_msg.updates._buffer = d->updates;
+    d->updates_msg.updates._release = false;
+    d->pose_msg.header.frame_id = d->map_frame_id;
+    d->pose_msg.child_frame_id = d->base_frame_id;
+    d->status_msg.header.frame_id = d->map_frame_id;
+    d->status_msg.algorithm = d->algorithm;
+}
 
 cs_status_t cs_dds_open(cs_dds_t *d, uint32_t domain_id, const cs_dds_config_t *cfg, char *err, size_t err_len) {
     static char dummy[1];
@@ -306,153 +538,23 @@ cs_status_t cs_dds_open(cs_dds_t *d, uint32_t domain_id, const cs_dds_config_t *
     } else {
         cs_dds_config_default(&c);
     }
-    cs_status_t st = CS_E_ARG;
-    if (!copy_id(d->expected_frame_id, c.expected_frame_id, "expected_frame_id", err, err_len) ||
-        !copy_id(d->map_frame_id, c.map_frame_id, "map_frame_id", err, err_len) ||
-        !copy_id(d->base_frame_id, c.base_frame_id, "base_frame_id", err, err_len)) {
-        return CS_E_ARG;
-    }
-    if (!(c.max_range_m > 0.0 && c.max_range_m < 1.0e6)) {
-        snprintf(err, err_len, "dds: max_range_m = %g must be in (0, 1e6) m", c.max_range_m);
-        return CS_E_ARG;
-    }
-    if (c.cones_depth < 1 || c.cones_depth > 64) {
-        snprintf(err, err_len, "dds: cones_depth = %u must be in 1..64", c.cones_depth);
-        return CS_E_ARG;
-    }
-    if (c.updates_depth < 1 || c.updates_depth > 1024) {
-        snprintf(err, err_len, "dds: updates_depth = %u must be in 1..1024", c.updates_depth);
+    if (!take_config(d, domain_id, &c, err, err_len)) {
         return CS_E_ARG;
     }
     const char *cones_topic = c.cones_topic != NULL && c.cones_topic[0] != 0 ? c.cones_topic : CS_DDS_TOPIC_CONES;
-    d->max_range_m = c.max_range_m;
-    d->max_age_us = c.max_age_us;
-    d->max_future_us = c.max_future_us;
-    d->domain_id = domain_id;
-
-    st = CS_E_STATE;
-    dds_return_t rc;
-    if (c.cyclone_config_xml != NULL) {
-        d->domain = dds_create_domain(domain_id, c.cyclone_config_xml);
-        if (d->domain < 0) {
-            rc = d->domain;
-            d->domain = 0;
-            CS_DDS_FAIL("dds: domain %u with the given Cyclone configuration: %s%s", domain_id, dds_strretcode(rc),
-                        domain_hint(domain_id));
-        }
+    dds_entity_t topics[TOPIC_COUNT];
+    if (!create_participant(d, domain_id, c.cyclone_config_xml, err, err_len) ||
+        !create_topics(d, cones_topic, topics, err, err_len) ||
+        !create_reader(d, topics[TOPIC_CONES], cones_topic, c.cones_depth, err, err_len) ||
+        !create_writers(d, topics, c.updates_depth, err, err_len) || !create_waitset(d, err, err_len)) {
+        goto fail;
     }
-    d->participant = dds_create_participant(domain_id, NULL, NULL);
-    if (d->participant < 0) {
-        rc = d->participant;
-        d->participant = 0;
-        CS_DDS_FAIL("dds: participant on domain %u: %s%s (check CYCLONEDDS_URI)", domain_id, dds_strretcode(rc),
-                    domain_hint(domain_id));
-    }
-
-    dds_entity_t t_cones = dds_create_topic(d->participant, &eufs_msgs_msg_dds__ConeArrayWithCovariance__desc,
-                                            cones_topic, NULL, NULL);
-    if (t_cones < 0) {
-        CS_DDS_FAIL("dds: topic %s: %s", cones_topic, dds_strretcode(t_cones));
-    }
-    dds_entity_t t_map = dds_create_topic(d->participant, &eufs_msgs_msg_dds__ConeArrayWithCovariance__desc,
-                                          CS_DDS_TOPIC_MAP, NULL, NULL);
-    if (t_map < 0) {
-        CS_DDS_FAIL("dds: topic %s: %s", CS_DDS_TOPIC_MAP, dds_strretcode(t_map));
-    }
-    dds_entity_t t_upd = dds_create_topic(d->participant, &coneslam_msgs_msg_dds__ConeUpdateArray__desc,
-                                          CS_DDS_TOPIC_MAP_UPDATES, NULL, NULL);
-    if (t_upd < 0) {
-        CS_DDS_FAIL("dds: topic %s: %s", CS_DDS_TOPIC_MAP_UPDATES, dds_strretcode(t_upd));
-    }
-    dds_entity_t t_pose = dds_create_topic(d->participant, &nav_msgs_msg_dds__Odometry__desc, CS_DDS_TOPIC_POSE,
-                                           NULL, NULL);
-    if (t_pose < 0) {
-        CS_DDS_FAIL("dds: topic %s: %s", CS_DDS_TOPIC_POSE, dds_strretcode(t_pose));
-    }
-    dds_entity_t t_status = dds_create_topic(d->participant, &coneslam_msgs_msg_dds__Status__desc,
-                                             CS_DDS_TOPIC_STATUS, NULL, NULL);
-    if (t_status < 0) {
-        CS_DDS_FAIL("dds: topic %s: %s", CS_DDS_TOPIC_STATUS, dds_strretcode(t_status));
-    }
-
-    d->event_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
-    if (d->event_fd < 0) {
-        CS_DDS_FAIL("dds: eventfd: %s", strerror(errno));
-    }
-    d->listener = dds_create_listener((void *)(intptr_t)d->event_fd);
-    dds_lset_data_available(d->listener, on_data_available);
-
-    dds_qos_t *q = dds_create_qos();
-    dds_qset_reliability(q, DDS_RELIABILITY_BEST_EFFORT, 0);
-    dds_qset_durability(q, DDS_DURABILITY_VOLATILE);
-    dds_qset_history(q, DDS_HISTORY_KEEP_LAST, (int32_t)c.cones_depth);
-    const dds_data_representation_id_t reps[2] = {DDS_DATA_REPRESENTATION_XCDR1, DDS_DATA_REPRESENTATION_XCDR2};
-    dds_qset_data_representation(q, 2, reps);
-    d->rd_cones = dds_create_reader(d->participant, t_cones, q, d->listener);
-    dds_delete_qos(q);
-    if (d->rd_cones < 0) {
-        rc = d->rd_cones;
-        d->rd_cones = 0;
-        CS_DDS_FAIL("dds: reader on %s: %s", cones_topic, dds_strretcode(rc));
-    }
-
-    struct {
-        dds_entity_t *wr;
-        dds_entity_t topic;
-        const char *name;
-        dds_durability_kind_t durability;
-        int32_t depth;
-    } w[4] = {
-        {&d->wr_map, t_map, CS_DDS_TOPIC_MAP, DDS_DURABILITY_TRANSIENT_LOCAL, 1},
-        {&d->wr_updates, t_upd, CS_DDS_TOPIC_MAP_UPDATES, DDS_DURABILITY_VOLATILE, (int32_t)c.updates_depth},
-        {&d->wr_pose, t_pose, CS_DDS_TOPIC_POSE, DDS_DURABILITY_VOLATILE, 1},
-        {&d->wr_status, t_status, CS_DDS_TOPIC_STATUS, DDS_DURABILITY_TRANSIENT_LOCAL, 1},
-    };
-    for (int i = 0; i < 4; i++) {
-        q = writer_qos(w[i].durability, w[i].depth);
-        *w[i].wr = dds_create_writer(d->participant, w[i].topic, q, NULL);
-        dds_delete_qos(q);
-        if (*w[i].wr < 0) {
-            rc = *w[i].wr;
-            *w[i].wr = 0;
-            CS_DDS_FAIL("dds: writer on %s: %s", w[i].name, dds_strretcode(rc));
-        }
-    }
-
-    d->waitset = dds_create_waitset(d->participant);
-    if (d->waitset < 0) {
-        rc = d->waitset;
-        d->waitset = 0;
-        CS_DDS_FAIL("dds: waitset: %s", dds_strretcode(rc));
-    }
-    d->readcond = dds_create_readcondition(d->rd_cones, DDS_ANY_STATE);
-    d->guard = dds_create_guardcondition(d->participant);
-    if (d->readcond < 0 || d->guard < 0) {
-        CS_DDS_FAIL("dds: read/guard condition: %s", dds_strretcode(d->readcond < 0 ? d->readcond : d->guard));
-    }
-    if ((rc = dds_waitset_attach(d->waitset, d->readcond, CS_DDS_WAIT_CONES)) < 0 ||
-        (rc = dds_waitset_attach(d->waitset, d->guard, CS_DDS_WAIT_WOKEN)) < 0) {
-        CS_DDS_FAIL("dds: waitset attach: %s", dds_strretcode(rc));
-    }
-
-    /* The send messages: fixed parts set once, sequences point into cs_dds_t, nothing is released. */
-    d->map_msg.header.frame_id = d->map_frame_id;
-    dds_sequence_eufs_msgs_msg_dds__ConeWithCovariance_ *seqs[5] = {
-        &d->map_msg.blue_cones, &d->map_msg.yellow_cones, &d->map_msg.orange_cones, &d->map_msg.big_orange_cones,
-        &d->map_msg.unknown_color_cones};
-    for (int s = 0; s < 5; s++) {
-        seqs[s]->_buffer = d->map_cones;
-        seqs[s]->_release = false;
-    }
-    d->updates_msg.header.frame_id = d->map_frame_id;
-    d->updates_msg.updates._buffer = d->updates;
-    d->updates_msg.updates._release = false;
-    d->pose_msg.header.frame_id = d->map_frame_id;
-    d->pose_msg.child_frame_id = d->base_frame_id;
-    d->status_msg.header.frame_id = d->map_frame_id;
-    d->status_msg.algorithm = d->algorithm;
+    bind_messages(d);
     d->open = true;
     return CS_OK;
+fail:
+    cs_dds_close(d); /* deletes whatever was created, in the order cs_dds_close documents */
+    return CS_E_STATE;
 }
 
 void cs_dds_close(cs_dds_t *d) {
@@ -758,6 +860,7 @@ void cs_dds_status_fill(cs_dds_status_t *st, const cs_slam_t *slam, const cs_dds
         st->cones_rejected_core = c->frames_rejected_stale + c->frames_rejected_future + c->frames_rejected_no_odom;
         cs_backend_status_t b;
         if (cs_slam_backend_status(slam, &b) == CS_OK) {
+            st->lap = b.closures_accepted; /* laps the back-end closed: it accepts one closure per run */
             st->backend_mode = b.mode;
             st->closures_accepted = b.closures_accepted;
             st->closures_rejected = b.closures_rejected;

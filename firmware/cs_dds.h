@@ -320,6 +320,10 @@ void cs_dds_us_to_stamp(cs_time_us_t t_us, int32_t *sec, uint32_t *nanosec);
 
 /* ---- output ------------------------------------------------------------------------------------- */
 
+/* Every publish returns: CS_OK; CS_E_ARG (d NULL or not open, or a NULL input with something to
+ * publish); CS_E_STATE (dds_write refused a message: counted in writes_failed, the rest still sent).
+ * Cones beyond CS_DDS_MAP_CAP are left out of a map and counted in map_truncated (still CS_OK). */
+
 /* The whole confirmed map (cs_slam_map_next order, split by colour) on /slam/map, stamped stamp_us. */
 CS_NODISCARD cs_status_t cs_dds_publish_map(cs_dds_t *d, const cs_slam_t *slam, cs_time_us_t stamp_us);
 /* The same from a landmark array (n entries). */
@@ -350,7 +354,9 @@ typedef struct {
     cs_time_us_t stamp_us;
     cs_dds_mode_t mode;
     const char *algorithm;          /* "fastslam2" / "ekf" (truncated to 15 characters) */
-    uint32_t lap;
+    uint32_t lap;                   /* laps closed as the core knows them: cs_backend_status_t.closures_accepted (0
+                                     * on the first lap, 1 once the lap closure is accepted; the back-end accepts one
+                                     * closure per run and folds later laps in by re-solves, docs/backend.md) */
     uint32_t cones_in_map;
     double effective_particles;
     uint64_t latency_count;
@@ -376,8 +382,8 @@ typedef struct {
 } cs_dds_status_t;
 
 /* Fills the fields that come from the core and from this adapter (cones in map, N_eff, the core's
- * odometry and frame rejections, the back-end's mode and closure, the adapter's perception counters);
- * the node fills the rest (stamp, mode, algorithm, lap, latency, loop, CAN, faults). slam or dds may be
+ * odometry and frame rejections, the lap, the back-end's mode and closure, the adapter's perception
+ * counters); the node fills the rest (stamp, mode, algorithm, latency, loop, CAN, faults). slam or dds may be
  * NULL (their fields are left). */
 void cs_dds_status_fill(cs_dds_status_t *st, const cs_slam_t *slam, const cs_dds_counters_t *dds);
 CS_NODISCARD cs_status_t cs_dds_publish_status(cs_dds_t *d, const cs_dds_status_t *status);

@@ -43,36 +43,41 @@ bool cs_outputs_open(cs_outputs_t *o, const char *out_dir, double timeline_perio
     }
     o->poses = open_in(out_dir, "poses.csv", err, err_len);
     if (o->poses == NULL) {
-        return false;
+        goto fail;
     }
     fprintf(o->poses, "t,x,y,yaw\n");
     o->timeline_period_us = (int64_t)(timeline_period_s * 1e6);
     if (o->timeline_period_us > 0) {
         o->timeline = open_in(out_dir, "map_timeline.csv", err, err_len);
         if (o->timeline == NULL) {
-            fclose(o->poses);
-            return false;
+            goto fail;
         }
         fprintf(o->timeline, "t,id,tag,x,y\n");
     }
     o->faults = open_in(out_dir, "faults.csv", err, err_len);
     if (o->faults == NULL) {
-        fclose(o->poses);
-        if (o->timeline) fclose(o->timeline);
-        o->poses = o->timeline = NULL;
-        return false;
+        goto fail;
     }
     fprintf(o->faults, "t,faults,names\n");
     o->events = open_in(out_dir, "events.csv", err, err_len);
     if (o->events == NULL) {
-        fclose(o->poses);
-        fclose(o->faults);
-        if (o->timeline) fclose(o->timeline);
-        o->poses = o->timeline = o->faults = NULL;
-        return false;
+        goto fail;
     }
     fprintf(o->events, "stamp_us,event,detail\n");
     return true;
+fail:
+    cs_outputs_close(o);
+    return false;
+}
+
+void cs_outputs_close(cs_outputs_t *o) {
+    FILE **files[4] = {&o->poses, &o->timeline, &o->faults, &o->events};
+    for (int i = 0; i < 4; i++) {
+        if (*files[i] != NULL) {
+            fclose(*files[i]);
+            *files[i] = NULL;
+        }
+    }
 }
 
 /* events.csv rows for what changed in the back-end's record since the last frame. The detail is
@@ -258,22 +263,39 @@ static void health_json(FILE *s, const cs_health_t *h) {
     fprintf(s, "}},\n");
 }
 
+/* The core's cs_counters_t, every field in declaration order. */
+static void counters_json(FILE *s, const cs_counters_t *c) {
+    fprintf(s, "  \"counters\": {\n");
+#define C(name) fprintf(s, "    \"%s\": %llu,\n", #name, (unsigned long long)c->name)
+    C(odom_accepted);
+    C(odom_rejected_stale);
+    C(odom_rejected_input);
+    C(frames_accepted);
+    C(frames_rejected_stale);
+    C(frames_rejected_future);
+    C(frames_rejected_no_odom);
+    C(frames_extrapolated);
+    C(cones_accepted);
+    C(cones_rejected_input);
+    C(cones_over_capacity);
+    C(landmarks_created);
+    C(landmarks_removed);
+    C(landmark_capacity_overflow);
+    C(associations);
+    C(ambiguous_ignored);
+    C(resamples);
+    C(numeric_failures);
+    C(odom_ring_folded);
+    C(pool_exhausted);
+    C(candidates_truncated);
+    fprintf(s, "    \"visible_truncated\": %llu\n  },\n", (unsigned long long)c->visible_truncated);
+#undef C
+}
+
 bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_t *loop, const cs_outputs_extra_t *extra,
                        const char *algorithm, uint64_t seed, char *err, size_t err_len) {
     const cs_replay_counters_t *rc = extra != NULL ? extra->replay : NULL;
-    if (o->poses) {
-        fclose(o->poses);
-    }
-    if (o->timeline) {
-        fclose(o->timeline);
-    }
-    if (o->faults) {
-        fclose(o->faults);
-    }
-    if (o->events) {
-        fclose(o->events);
-    }
-    o->poses = o->timeline = o->faults = o->events = NULL;
+    cs_outputs_close(o);
     FILE *m = open_in(out_dir, "map.csv", err, err_len);
     if (m == NULL) {
         return false;
@@ -290,7 +312,6 @@ bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_
     if (s == NULL) {
         return false;
     }
-    const cs_counters_t *c = cs_slam_counters(loop->slam);
     const cs_can_counters_t *cc = &loop->can.counters;
     fprintf(s, "{\n  \"algorithm\": \"%s\",\n  \"seed\": %llu,\n  \"map_landmarks\": %u,\n", algorithm,
             (unsigned long long)seed, cs_slam_map_count(loop->slam));
@@ -301,14 +322,8 @@ bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_
     latency_json(s, "closing_latency_us", &loop->closing_latency, false, loop->closing_worst_stamp_us);
     fprintf(s, ",\n");
     latency_json(s, "solve_latency_us", &loop->solve_latency, false, loop->solve_worst_stamp_us);
-    fprintf(s, ",\n  \"counters\": {\n");
-#define C(name) fprintf(s, "    \"%s\": %llu,\n", #name, (unsigned long long)c->name)
-    C(odom_accepted); C(odom_rejected_stale); C(odom_rejected_input); C(frames_accepted); C(frames_rejected_stale);
-    C(frames_rejected_future); C(frames_rejected_no_odom); C(frames_extrapolated); C(cones_accepted);
-    C(cones_rejected_input); C(cones_over_capacity); C(landmarks_created); C(landmarks_removed);
-    C(landmark_capacity_overflow); C(associations); C(ambiguous_ignored); C(resamples); C(numeric_failures);
-    fprintf(s, "    \"odom_ring_folded\": %llu\n  },\n", (unsigned long long)c->odom_ring_folded);
-#undef C
+    fprintf(s, ",\n");
+    counters_json(s, cs_slam_counters(loop->slam));
     calibration_json(s, loop->slam);
     backend_json(s, loop->slam);
     fprintf(s, "  \"can\": {\"frames\": %llu, \"speeds\": %llu, \"steers\": %llu, \"yaw_rates\": %llu, "

@@ -52,6 +52,9 @@ void cs_outputs_frame(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp
 void cs_outputs_backend(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp_us);
 /* A faults.csv row (t, the word in hex, the names of its bits) when the word differs from the last row. */
 void cs_outputs_faults(cs_outputs_t *o, cs_time_us_t t_us, uint32_t faults);
+/* Closes whatever cs_outputs_open opened (a failed open has already closed its part); for a run that ends
+ * before cs_outputs_finish. Idempotent. */
+void cs_outputs_close(cs_outputs_t *o);
 /* Writes OUT_DIR/map.csv and OUT_DIR/stats.json and closes everything. */
 bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_t *loop, const cs_outputs_extra_t *extra,
                        const char *algorithm, uint64_t seed, char *err, size_t err_len);

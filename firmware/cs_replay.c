@@ -35,13 +35,10 @@ static int hexval(char c) {
     return -1;
 }
 
-/* "(1702570000.123456) vcan0 525#1A001A00 R" - candump -L, optional trailing direction flag. */
-bool cs_replay_parse_can_line(const char *line, size_t len, cs_replay_can_t *out, bool *skipped, const char **why) {
-    *skipped = false;
+/* The line's head, "(SECONDS) IFACE ": the stamp into out->stamp_us, *pos past the interface name and
+ * the spaces after it. */
+static bool can_line_head(const char *line, size_t len, size_t *pos, cs_replay_can_t *out, const char **why) {
     size_t i = 0;
-    while (len > 0 && (line[len - 1] == '\n' || line[len - 1] == '\r' || line[len - 1] == ' ')) {
-        len--;
-    }
     if (i >= len || line[i] != '(') {
         *why = "expected '(' and a time stamp";
         return false;
@@ -73,7 +70,13 @@ bool cs_replay_parse_can_line(const char *line, size_t len, cs_replay_can_t *out
     while (i < len && line[i] == ' ') {
         i++;
     }
-    size_t id0 = i;
+    *pos = i;
+    return true;
+}
+
+/* "ID#" from *pos: 3 hex digits (standard, <= 0x7FF) or 8 (extended, <= 0x1FFFFFFF); *pos past the '#'. */
+static bool can_line_id(const char *line, size_t len, size_t *pos, uint32_t *id_out, bool *extended, const char **why) {
+    size_t i = *pos;
     uint32_t id = 0;
     while (i < len && line[i] != '#') {
         int h = hexval(line[i]);
@@ -84,16 +87,21 @@ bool cs_replay_parse_can_line(const char *line, size_t len, cs_replay_can_t *out
         id = id * 16u + (uint32_t)h;
         i++;
     }
-    size_t id_len = i - id0;
+    size_t id_len = i - *pos;
     if (i >= len || (id_len != 3 && id_len != 8) || (id_len == 3 && id > 0x7FFu) || (id_len == 8 && id > 0x1FFFFFFFu)) {
         *why = "bad CAN id (3 hex digits standard, 8 extended)";
         return false;
     }
-    i++; /* '#' */
-    if (i < len && (line[i] == '#' || line[i] == 'R')) {
-        *skipped = true; /* CAN FD ("##") or remote request: not a classic data frame */
-        return true;
-    }
+    *pos = i + 1; /* '#' */
+    *id_out = id;
+    *extended = id_len == 8;
+    return true;
+}
+
+/* The data from pos: pairs of hex digits (at most 8 bytes) into out->data, *n of them, then spaces and
+ * the direction flag python-can and candump write (R received, T transmitted), or nothing. */
+static bool can_line_data(const char *line, size_t len, size_t i, cs_replay_can_t *out, uint8_t *n_out,
+                          const char **why) {
     uint8_t n = 0;
     while (i + 1 < len && line[i] != ' ') {
         int hi = hexval(line[i]), lo = hexval(line[i + 1]);
@@ -115,14 +123,35 @@ bool cs_replay_parse_can_line(const char *line, size_t len, cs_replay_can_t *out
     while (i < len && line[i] == ' ') {
         i++;
     }
-    if (i < len) {
-        /* The direction flag python-can and candump write: R (received) or T (transmitted). */
-        if (!(i + 1 == len && (line[i] == 'R' || line[i] == 'T'))) {
-            *why = "unexpected text after the frame";
-            return false;
-        }
+    if (i < len && !(i + 1 == len && (line[i] == 'R' || line[i] == 'T'))) {
+        *why = "unexpected text after the frame";
+        return false;
     }
-    out->id = id | (id_len == 8 ? 0x80000000u : 0u);
+    *n_out = n;
+    return true;
+}
+
+/* "(1702570000.123456) vcan0 525#1A001A00 R" - candump -L, optional trailing direction flag. */
+bool cs_replay_parse_can_line(const char *line, size_t len, cs_replay_can_t *out, bool *skipped, const char **why) {
+    *skipped = false;
+    while (len > 0 && (line[len - 1] == '\n' || line[len - 1] == '\r' || line[len - 1] == ' ')) {
+        len--;
+    }
+    size_t i;
+    uint32_t id;
+    bool extended;
+    if (!can_line_head(line, len, &i, out, why) || !can_line_id(line, len, &i, &id, &extended, why)) {
+        return false;
+    }
+    if (i < len && (line[i] == '#' || line[i] == 'R')) {
+        *skipped = true; /* CAN FD ("##") or remote request: not a classic data frame */
+        return true;
+    }
+    uint8_t n;
+    if (!can_line_data(line, len, i, out, &n, why)) {
+        return false;
+    }
+    out->id = id | (extended ? 0x80000000u : 0u);
     out->len = n;
     for (uint8_t k = n; k < 8; k++) {
         out->data[k] = 0;

@@ -540,6 +540,9 @@ static uint32_t build_pairs(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_obs
         e->n_cand[k] =
             cs_grid_query(&e->grid, wx, wy, cs_assoc_search_radius_m(p, obs[k].range_m, var_xy, var_yaw),
                           e->cand[k], CS_MAX_CANDIDATES, &overflow);
+        if (overflow) {
+            slam->counters.candidates_truncated++;
+        }
         sc->min_d2[k] = HUGE_VAL;
         for (uint32_t c = 0; c < e->n_cand[k]; c++) {
             uint32_t slot = e->cand[k][c];
@@ -563,6 +566,9 @@ static uint32_t build_pairs(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_obs
     e->n_visible = cs_grid_query(&e->grid, pose.x_m, pose.y_m,
                                  p->obs_max_range_m * p->lm_visible_margin + p->assoc_search_radius_m, e->visible,
                                  CS_MAX_VISIBLE, &overflow);
+    if (overflow) {
+        slam->counters.visible_truncated++;
+    }
     return n_pairs;
 }
 

@@ -10,6 +10,7 @@
 #include <math.h>
 #include <string.h>
 
+#include "cs_assert.h"
 #include "cs_assoc.h"
 #include "cs_filter.h"
 #include "cs_grid.h"
@@ -34,6 +35,7 @@ static uint32_t pool_alloc(cs_fastslam_t *fs) {
         return CS_SLOT_NONE;
     }
     uint32_t b = fs->pool_free[--fs->n_pool_free];
+    CS_ASSERT(b < CS_BLOCK_POOL && fs->refcount[b] == 0); /* a free block is referenced by no particle */
     fs->refcount[b] = 1;
     return b;
 }
@@ -42,7 +44,9 @@ static void block_release(cs_fastslam_t *fs, uint32_t b) {
     if (b == CS_SLOT_NONE) {
         return;
     }
+    CS_ASSERT(fs->refcount[b] > 0); /* released once per reference taken */
     if (--fs->refcount[b] == 0) {
+        CS_ASSERT(fs->n_pool_free < CS_BLOCK_POOL);
         fs->pool_free[fs->n_pool_free++] = b;
     }
 }
@@ -489,7 +493,7 @@ static void found_landmark(cs_slam_t *slam, cs_particle_t *pt, const cs_pose_t *
     }
     cs_lm_t *lm = lm_write(fs, pt, slot);
     if (lm == NULL) {
-        slam->counters.numeric_failures++;
+        slam->counters.pool_exhausted++;
         return;
     }
     cs_lm_found(p, lm, mx, my, cov, o->tag);
@@ -515,7 +519,7 @@ static void update_landmarks(cs_slam_t *slam, cs_particle_t *pt, const cs_pose_t
             }
             cs_lm_t *lm = lm_write(fs, pt, slot);
             if (lm == NULL) {
-                slam->counters.numeric_failures++;
+                slam->counters.pool_exhausted++;
                 continue;
             }
             if (!cs_lm_update(p, x, &obs[k], lm)) {
@@ -552,7 +556,7 @@ static void check_misses(cs_slam_t *slam, cs_particle_t *pt, const cs_vis_t *vis
         }
         cs_lm_t *w = lm_write(fs, pt, slot);
         if (w == NULL) {
-            slam->counters.numeric_failures++;
+            slam->counters.pool_exhausted++;
             continue;
         }
         if (cs_lm_missed(p, w)) {
@@ -701,6 +705,9 @@ static cs_pose_t frame_candidates(cs_slam_t *slam, const cs_motion_t *motion, co
         fs->n_cand[k] =
             cs_grid_query(&fs->grid, wx, wy, cs_assoc_search_radius_m(p, obs[k].range_m, var_xy, var_yaw),
                           fs->cand[k], CS_MAX_CANDIDATES, &overflow);
+        if (overflow) {
+            slam->counters.candidates_truncated++;
+        }
         fs->new_slot[k] = CS_SLOT_NONE;
         /* From a particle's own pose: the base radius plus sqrt(new_landmark_chi2) cross-range sigmas,
          * so every landmark that could stop this detection founding a new one is still looked at. */
@@ -710,6 +717,9 @@ static cs_pose_t frame_candidates(cs_slam_t *slam, const cs_motion_t *motion, co
     fs->n_visible = cs_grid_query(&fs->grid, mean.x_m, mean.y_m,
                                   p->obs_max_range_m * p->lm_visible_margin + p->assoc_search_radius_m, fs->visible,
                                   CS_MAX_VISIBLE, &overflow);
+    if (overflow) {
+        slam->counters.visible_truncated++;
+    }
     return mean;
 }
 
@@ -852,7 +862,7 @@ void cs_fs_adopt(cs_slam_t *slam, const cs_pose_estimate_t *pose, const cs_map_l
         }
         cs_lm_t *lm = lm_write(fs, &pt[0], slot);
         if (lm == NULL) {
-            slam->counters.numeric_failures++;
+            slam->counters.pool_exhausted++;
             continue;
         }
         *lm = lms[i].lm;

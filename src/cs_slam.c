@@ -6,6 +6,7 @@
 
 #include "backend/cs_be.h"
 #include "backend/cs_reloc.h"
+#include "cs_assert.h"
 #include "cs_assoc.h"
 #include "cs_calib.h"
 #include "cs_filter.h"
@@ -82,10 +83,13 @@ bool cs_filter_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out
 
 cs_status_t cs_slam_init(cs_slam_t *slam, cs_algorithm_t algorithm, const cs_params_t *params, cs_pose_t start,
                          uint64_t seed) {
-    if (slam == NULL || params == NULL) {
+    if (slam == NULL) {
         return CS_E_ARG;
     }
-    slam->magic = 0;
+    slam->magic = 0; /* any failure below leaves the state not initialised */
+    if (params == NULL) {
+        return CS_E_ARG;
+    }
     if (algorithm != CS_ALGO_FASTSLAM2 && algorithm != CS_ALGO_EKF) {
         return CS_E_ARG;
     }
@@ -278,6 +282,7 @@ cs_status_t cs_slam_changes(cs_slam_t *slam, cs_map_change_t *out, uint32_t cap,
         return CS_E_STATE;
     }
     uint32_t slots = slot_capacity(slam);
+    CS_ASSERT(slam->change_cursor < slots); /* set only to a visited slot or 0 */
     double thr2 = slam->params.map_update_threshold_m * slam->params.map_update_threshold_m;
     uint32_t n = 0;
     /* One pass over the slots, resumable: a full buffer leaves the cursor where it stopped. */
@@ -325,6 +330,7 @@ cs_status_t cs_slam_changes(cs_slam_t *slam, cs_map_change_t *out, uint32_t cap,
             rep->y_m = lm.y_m;
         }
     }
+    CS_ASSERT(n <= cap);
     slam->change_cursor = 0;
     *n_out = n;
     return CS_OK;

@@ -119,3 +119,26 @@ if(TARGET coneslam_fw)
   target_compile_definitions(test_checkpoint PRIVATE CS_TRACKS_DIR="${PROJECT_SOURCE_DIR}/tracks" CS_TEST_THREAD_ONLY=1)
   add_test(NAME test_checkpoint COMMAND test_checkpoint)
 endif()
+
+# The public API's error contract (every "Returns:" code provoked), against a core with CS_ASSERT
+# compiled in (src/cs_assert.h): the checked build the assert policy names.
+cs_core_library(coneslam_core_checked CS_ASSERTS=1)
+add_executable(test_contract test_contract.c)
+target_include_directories(test_contract PRIVATE ${PROJECT_SOURCE_DIR}/src ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_options(test_contract PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+target_link_libraries(test_contract PRIVATE coneslam_core_checked m)
+add_test(NAME test_contract COMMAND test_contract)
+
+# The clip counters (pool exhaustion, candidate and visible-set truncation) against the checked core.
+cs_scene_library(cs_scene_checked coneslam_core_checked)
+add_executable(test_clip_counters test_clip_counters.c)
+target_include_directories(test_clip_counters PRIVATE ${PROJECT_SOURCE_DIR}/src ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_options(test_clip_counters PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+target_link_libraries(test_clip_counters PRIVATE cs_scene_checked)
+add_test(NAME test_clip_counters COMMAND test_clip_counters)
+
+# Status.lap as cs_dds_status_fill sets it (firmware/cs_dds.c): 0 before the lap closure, 1 after.
+if(TARGET coneslam_dds)
+  cs_add_test(test_status_lap)
+  target_link_libraries(test_status_lap PRIVATE coneslam_dds cs_scene)
+endif()

@@ -154,6 +154,7 @@ typedef struct {
 
 /* The table of every field, in declaration order. *count receives its length. */
 const cs_param_info_t *cs_params_table(uint32_t *count);
+/* The entry of the field called name; NULL when there is none (or name is NULL). */
 const cs_param_info_t *cs_params_find(const char *name);
 
 void cs_params_default(cs_params_t *params);
@@ -163,8 +164,9 @@ double cs_params_get(const cs_params_t *params, const cs_param_info_t *info);
 void cs_params_set(cs_params_t *params, const cs_param_info_t *info, double value);
 
 /* Checks every field against its range and the cross-field rules (e.g. new_landmark_chi2 >=
- * assoc_gate_chi2). On failure returns CS_E_PARAM and, when bad is not NULL, the first bad entry
- * (NULL for a cross-field rule, which msg then explains). msg may be NULL. */
+ * assoc_gate_chi2). bad and msg may be NULL; *bad is set to NULL first.
+ * Returns: CS_OK; CS_E_ARG (params NULL); CS_E_PARAM (a field out of range: *bad is its entry, or a
+ * cross-field rule broken: *bad stays NULL; msg explains either). */
 CS_NODISCARD cs_status_t cs_params_check(const cs_params_t *params, const cs_param_info_t **bad, char *msg,
                                          size_t msg_len);
 

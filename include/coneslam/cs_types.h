@@ -30,10 +30,14 @@ typedef enum {
     CS_E_FUTURE = -5,       /* perception stamp too far ahead of the newest odometry: rejected, counted */
     CS_E_NO_ODOM = -6,      /* perception frame before any odometry: rejected, counted */
     CS_E_INPUT = -7,        /* non-finite or absurd input value: rejected, counted */
-    CS_E_NUMERIC = -8,      /* a factorisation failed; the update was skipped, counted */
+    CS_E_NUMERIC = -8,      /* internal only: the back-end's factorisation (src/backend/cs_sky.h) reports a
+                             * matrix that is not positive definite to its caller inside the core. No public
+                             * function returns it: a failed factorisation skips that update and is counted
+                             * (cs_counters_t.numeric_failures, cs_backend_status_t.numeric_failures). */
     CS_E_FULL = -9          /* an output buffer was too small: the rest is kept for the next call */
 } cs_status_t;
 
+/* A static string for each code ("unknown status" for any other value). */
 const char *cs_status_str(cs_status_t status);
 
 typedef enum {
@@ -51,6 +55,7 @@ typedef enum {
     CS_TAG_COUNT = 5
 } cs_tag_t;
 
+/* "unknown", "blue", "yellow", "orange", "big_orange"; "invalid" for any other value. A static string. */
 const char *cs_tag_name(cs_tag_t tag);
 
 /* Rear-axle pose in the world frame; yaw counter-clockwise from +x, in (-pi, pi]. */
@@ -118,7 +123,8 @@ typedef struct {
     cs_landmark_t landmark;
 } cs_map_change_t;
 
-/* Counters of everything the core accepted, rejected or clipped. Monotonic from init. */
+/* Counters of everything the core accepted, rejected or clipped. Monotonic from init. New fields go at
+ * the end (stats.json and /slam/status name each field; docs/formats.md lists them). */
 typedef struct {
     uint64_t odom_accepted;
     uint64_t odom_rejected_stale;     /* stamp not after the newest sample */
@@ -137,8 +143,16 @@ typedef struct {
     uint64_t associations;
     uint64_t ambiguous_ignored;       /* between the association gate and the new-landmark gate */
     uint64_t resamples;
-    uint64_t numeric_failures;
+    uint64_t numeric_failures;        /* a landmark update whose innovation covariance could not be inverted, or an
+                                       * EKF factorisation that failed: that update was skipped */
     uint64_t odom_ring_folded;        /* ring full: oldest sample folded into the pending motion */
+    uint64_t pool_exhausted;          /* FastSLAM: a landmark write found no free block in the copy-on-write pool
+                                       * (the pool is sized so this cannot happen; a non-zero count is a bug,
+                                       * CS_ASSERT in checked builds): that landmark's update was skipped */
+    uint64_t candidates_truncated;    /* an observation had more landmarks in its association search radius than
+                                       * CS_MAX_CANDIDATES: only the nearest were considered */
+    uint64_t visible_truncated;       /* a frame had more landmarks in range of the miss check than
+                                       * CS_MAX_VISIBLE: only the nearest were checked for a miss */
 } cs_counters_t;
 
 /* What the odometry self-calibration has learnt (src/cs_calib.h), each with its 1-sigma. */
@@ -161,6 +175,7 @@ typedef enum {
     CS_MODE_RELOCALISING = 3 /* a known map was loaded (cs_slam_load_map): the pose on it is being searched for */
 } cs_mode_t;
 
+/* "MAPPING", "CLOSING", "LOCALISING", "RELOCALISING"; "invalid" for any other value. A static string. */
 const char *cs_mode_name(cs_mode_t mode);
 
 /* The back-end's record and its last solve. */

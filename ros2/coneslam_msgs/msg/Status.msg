@@ -71,6 +71,7 @@ std_msgs/Header header
 uint8 mode
 # "fastslam2" or "ekf"
 string algorithm
+# laps closed: closures_accepted (0 on the first lap, 1 once closed)
 uint32 lap
 uint32 cones_in_map
 # FastSLAM N_eff after the last frame; EKF: 1
