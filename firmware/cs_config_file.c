@@ -550,7 +550,7 @@ static cs_status_t node_value_parse(const cs_node_key_info_t *key, const char *t
             return CS_E_PARAM;
         }
         memset(field, 0, key->size);
-        memcpy(field, text, n);
+        memcpy(field, text, n + 1); /* n < key->size (checked above): with its terminator */
         return CS_OK;
     }
     case CS_NODE_KEY_BOOL: {

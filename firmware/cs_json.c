@@ -215,7 +215,7 @@ static int32_t parse_value(parser_t *p, int depth) {
             return -1;
         }
         p->pos++;
-        uint32_t s, e;
+        uint32_t s = 0, e = 0; /* set by parse_string_body when it returns true */
         if (!parse_string_body(p, &s, &e)) {
             return -1;
         }

@@ -467,7 +467,7 @@ static bool parse_tag(const char *s, size_t n, cs_tag_t *out) {
 }
 
 static cs_mapfile_status_t header_u64(rd_t *r, const char *key, uint64_t max, uint64_t *out) {
-    const char *v;
+    const char *v = ""; /* set by header_key when it returns OK */
     cs_mapfile_status_t st = header_key(r, key, &v);
     if (st != CS_MAPFILE_OK) {
         return st;
@@ -505,7 +505,7 @@ static cs_mapfile_status_t parse_header(rd_t *r, cs_mapfile_t *m) {
         return fail(r, CS_MAPFILE_E_VERSION, "format version %" PRIu64 "; this node reads version %u", ver,
                     CS_MAPFILE_VERSION);
     }
-    const char *v;
+    const char *v = ""; /* set by header_key when it returns OK */
     NEXT();
     TRY(header_key(r, "kind", &v));
     if (strcmp(v, "map") == 0) {

@@ -394,6 +394,21 @@ static bool load_cones(cs_replay_t *r, const char *path, char *err, size_t err_l
     return true;
 }
 
+/* "x,y,yaw[,...]": three numbers, each ended by a comma, the line's end or its newline (strtod reports
+ * what it could not convert, which sscanf would not). */
+static bool parse_car_start(const char *s, double *x, double *y, double *yaw) {
+    double *out[3] = {x, y, yaw};
+    for (int i = 0; i < 3; i++) {
+        char *end;
+        *out[i] = strtod(s, &end);
+        if (end == s || (*end != ',' && *end != '\0' && *end != '\n' && *end != '\r')) {
+            return false;
+        }
+        s = *end == ',' ? end + 1 : end;
+    }
+    return true;
+}
+
 /* car_start from an EUFS track CSV: the row "car_start,x,y,direction,...". */
 static void load_start(cs_replay_t *r, const char *path) {
     FILE *f = fopen(path, "r");
@@ -404,7 +419,7 @@ static void load_start(cs_replay_t *r, const char *path) {
     while (fgets(line, sizeof line, f) != NULL) {
         if (strncmp(line, "car_start,", 10) == 0) {
             double x, y, yaw;
-            if (sscanf(line + 10, "%lf,%lf,%lf", &x, &y, &yaw) == 3 && isfinite(x) && isfinite(y) && isfinite(yaw)) {
+            if (parse_car_start(line + 10, &x, &y, &yaw) && isfinite(x) && isfinite(y) && isfinite(yaw)) {
                 r->start.x_m = x;
                 r->start.y_m = y;
                 r->start.yaw_rad = yaw;

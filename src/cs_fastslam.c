@@ -528,8 +528,9 @@ static void update_landmarks(cs_slam_t *slam, cs_particle_t *pt, const cs_pose_t
             cs_lm_hit(p, lm, obs[k].tag);
             fs->hit_mark[slot] = mark;
             slam->counters.associations++;
-        } else if (sc->fate[k] == CS_OBS_NEW && near_fixed(slam, pt, x, sin_yaw, cos_yaw, &obs[k], k)) {
-            /* Localisation: a detection next to the fixed map is that map's cone seen badly, not a new one. */
+        } else if (sc->fate[k] == CS_OBS_NEW && near_fixed(slam, pt, x, sin_yaw, cos_yaw, &obs[k], k)) { /* NOLINT(bugprone-branch-clone) */
+            /* Localisation: a detection next to the fixed map is that map's cone seen badly, not a new one
+             * (counted as ambiguous, like the detection between gates below: a reason of its own). */
             slam->counters.ambiguous_ignored++;
         } else if (sc->fate[k] == CS_OBS_NEW) {
             found_landmark(slam, pt, x, &obs[k], k, mark);

@@ -555,7 +555,7 @@ double cs_atan2(double y, double x) {
     double ay = cs_math_abs(y);
     double ax = cs_math_abs(x);
     double r;
-    if (ay == 0.0) {
+    if (ay == 0.0) { /* NOLINT(bugprone-branch-clone): special cases of one value, each its own IEEE rule */
         r = x_neg ? PI_HI : 0.0; /* atan2(+-0, +0 or x > 0) = +-0, atan2(+-0, -0 or x < 0) = +-pi */
     } else if (!cs_math_is_finite(ay)) {
         if (!cs_math_is_finite(ax)) {

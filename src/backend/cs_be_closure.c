@@ -256,7 +256,7 @@ static uint32_t refine(cs_be_t *be, const cs_params_t *p, const cs_pose_t *pivot
         h->rot_rad = rot_of(p, n_rot, key >> 22);
         h->tx_m = ((double)((key >> 11) & 2047u) - 1024.0) * CELL_M;
         h->ty_m = ((double)(key & 2047u) - 1024.0) * CELL_M;
-        uint32_t *pr = &pairs[nh * CS_BE_CLOSE_LOCAL];
+        uint32_t *pr = &pairs[(size_t)nh * CS_BE_CLOSE_LOCAL];
         for (int round = 0; round < 2; round++) {
             (void)match(p, pivot, h, loc, nl, sto, ns, pr, d2);
             fit(pivot, loc, nl, sto, pr, h);
@@ -356,13 +356,13 @@ bool cs_be_closure_search(cs_slam_t *slam, double *rot_rad, double *tx_m, double
             rival = hyp[h].n;
         }
     }
-    uint32_t n_conflict = conflicts(p, pivot, &hyp[best], loc, nl, sto, ns, &pairs[best * CS_BE_CLOSE_LOCAL]);
+    uint32_t n_conflict = conflicts(p, pivot, &hyp[best], loc, nl, sto, ns, &pairs[(size_t)best * CS_BE_CLOSE_LOCAL]);
     if (hyp[best].rms_m > p->closure_max_rms_m || (double)rival >= p->closure_ambiguity_ratio * (double)hyp[best].n ||
         4u * n_conflict > hyp[best].n) {
         be->status.closures_rejected++;
         return false;
     }
-    const uint32_t *pr = &pairs[best * CS_BE_CLOSE_LOCAL];
+    const uint32_t *pr = &pairs[(size_t)best * CS_BE_CLOSE_LOCAL];
     for (uint32_t i = 0; i < nl; i++) {
         be->pair_local[i] = loc[i].lm;
         be->pair_stored[i] = pr[i] == UINT32_MAX ? CS_SLOT_NONE : sto[pr[i]].lm;
