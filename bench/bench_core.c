@@ -176,7 +176,7 @@ static void run_list(const char *title, const bench_case_t *cases, size_t n, boo
 }
 
 static const bench_case_t DEFAULT_CASES[] = {
-    {CS_ALGO_FASTSLAM2, 100, 250}, {CS_ALGO_FASTSLAM2, 100, 1000}, {CS_ALGO_FASTSLAM2, 500, 250},
+    {CS_ALGO_FASTSLAM2, 100, 250},  {CS_ALGO_FASTSLAM2, 100, 1000}, {CS_ALGO_FASTSLAM2, 500, 250},
     {CS_ALGO_FASTSLAM2, 500, 1000}, {CS_ALGO_EKF, 0, 100},          {CS_ALGO_EKF, 0, 250},
 };
 static const bench_case_t LANDMARK_CASES[] = {
@@ -184,7 +184,7 @@ static const bench_case_t LANDMARK_CASES[] = {
     {CS_ALGO_FASTSLAM2, 100, 2000}, {CS_ALGO_FASTSLAM2, 100, 4000},
 };
 static const bench_case_t PARTICLE_CASES[] = {
-    {CS_ALGO_FASTSLAM2, 50, 250},  {CS_ALGO_FASTSLAM2, 100, 250}, {CS_ALGO_FASTSLAM2, 200, 250},
+    {CS_ALGO_FASTSLAM2, 50, 250},  {CS_ALGO_FASTSLAM2, 100, 250},  {CS_ALGO_FASTSLAM2, 200, 250},
     {CS_ALGO_FASTSLAM2, 500, 250}, {CS_ALGO_FASTSLAM2, 1000, 250},
 };
 static const bench_case_t EKF_CASES[] = {
@@ -219,15 +219,15 @@ static void run_sweeps(const char *sweep, bool quick, double laps, FILE *csv) {
                  N_OF(DEFAULT_CASES), quick, laps, csv, med);
     }
     if (all || strcmp(sweep, "landmarks") == 0) {
-        run_list("landmark sweep: FastSLAM 2.0, 100 particles", LANDMARK_CASES, N_OF(LANDMARK_CASES), false, laps,
-                 csv, med);
+        run_list("landmark sweep: FastSLAM 2.0, 100 particles", LANDMARK_CASES, N_OF(LANDMARK_CASES), false, laps, csv,
+                 med);
         if (med[0] > 0.0 && med[4] > 0.0) {
             printf("   median growth 250 -> 4000 landmarks: %.2fx\n", med[4] / med[0]);
         }
     }
     if (all || strcmp(sweep, "particles") == 0) {
-        run_list("particle sweep: FastSLAM 2.0, 250 landmarks", PARTICLE_CASES, N_OF(PARTICLE_CASES), false, laps,
-                 csv, med);
+        run_list("particle sweep: FastSLAM 2.0, 250 landmarks", PARTICLE_CASES, N_OF(PARTICLE_CASES), false, laps, csv,
+                 med);
     }
     if (all || strcmp(sweep, "ekf") == 0) {
         run_list("EKF sweep", EKF_CASES, N_OF(EKF_CASES), false, laps, csv, med);
@@ -285,7 +285,8 @@ int main(int argc, char **argv) {
         return 2;
     }
     if (csv) {
-        fprintf(csv, "algorithm,particles,map_landmarks,cones_per_frame,frames,median_us,p99_us,max_us,assoc_per_frame\n");
+        fprintf(csv,
+                "algorithm,particles,map_landmarks,cones_per_frame,frames,median_us,p99_us,max_us,assoc_per_frame\n");
     }
     printf("coneslam core benchmark: cs_slam_add_frame latency over the second lap (map complete)\n");
     printf("capacities: particles %d, landmarks %d, EKF landmarks %d; clock %s; back-end %s\n", CS_MAX_PARTICLES,

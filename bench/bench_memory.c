@@ -54,8 +54,8 @@ int main(void) {
     };
     printf("cs_slam_t at capacities: particles %d, landmarks %d, LM block %d, EKF landmarks %d, EKF slots %d,\n"
            "  BE keyframes %d, BE landmarks %d, BE obs %d, BE profile %d, reloc hash %d\n",
-           CS_MAX_PARTICLES, CS_MAX_LANDMARKS, CS_LM_BLOCK, CS_EKF_MAX_LANDMARKS, CS_EKF_MAX_SLOTS,
-           CS_BE_MAX_KEYFRAMES, CS_BE_MAX_LANDMARKS, CS_BE_MAX_OBS, CS_BE_PROFILE, CS_RELOC_HASH);
+           CS_MAX_PARTICLES, CS_MAX_LANDMARKS, CS_LM_BLOCK, CS_EKF_MAX_LANDMARKS, CS_EKF_MAX_SLOTS, CS_BE_MAX_KEYFRAMES,
+           CS_BE_MAX_LANDMARKS, CS_BE_MAX_OBS, CS_BE_PROFILE, CS_RELOC_HASH);
     printf("%-48s %-52s %12s %9s %7s\n", "part", "scales with", "bytes", "MiB", "share");
     for (size_t i = 0; i < sizeof rows / sizeof rows[0]; i++) {
         /* The union's two members overlap: only the union row counts toward the total. */

@@ -38,50 +38,49 @@ static cs_slam_t g_slam;
 static cs_node_loop_t g_loop;
 
 static void usage(FILE *f) {
-    fprintf(f,
-            "usage: coneslam-node [--config FILE] [live options]         run live on CAN + DDS\n"
-            "       coneslam-node --replay RUN_DIR --out OUT_DIR [options] replay a recorded run\n"
-            "\n"
-            "Live: wheel speeds and steering from SocketCAN ([can] can_interface), cone detections from DDS\n"
-            "topic rt/perception/cones (eufs_msgs/ConeArrayWithCovariance, frame base_footprint); publishes\n"
-            "rt/slam/map, rt/slam/map_updates, rt/slam/pose (nav_msgs/Odometry) and rt/slam/status on\n"
-            "[dds] domain_id. SIGINT/SIGTERM stop it cleanly (final map and stats into --out).\n"
-            "Replay: feeds RUN_DIR (can.log, cones.jsonl, optional meta.json and track.csv) through the same\n"
-            "loop and writes map.csv, poses.csv, map_timeline.csv and stats.json into OUT_DIR.\n"
-            "\n"
-            "options:\n"
-            "  --config FILE         INI config (see config/coneslam.ini); defaults apply without it\n"
-            "  --algorithm NAME      fastslam2 (default) or ekf; overrides the config\n"
-            "  --seed N              PRNG seed (unsigned 64-bit); overrides the config\n"
-            "  --out DIR             output directory for map.csv, poses.csv, stats.json (created if missing)\n"
-            "  --no-yaw-rate         ignore the yaw-rate frames even when the bus or log has them\n"
-            "  --save-map FILE       write the map file at the end of the run ([persist] save_map)\n"
-            "  --map FILE            start on a known map: a map file or a track CSV ([persist] start_map)\n"
-            "  --checkpoint-dir DIR  checkpoints into DIR/checkpoint.map ([persist] checkpoint_dir; live: also\n"
-            "                        turns checkpoints and resume on; replay: checkpoints by frame stamp)\n"
-            "live options:\n"
-            "  --can IFACE           CAN interface (overrides [can] can_interface), e.g. can0 or vcan0\n"
-            "  --domain N            DDS domain id (overrides [dds] domain_id)\n"
-            "  --dds-loopback        keep DDS on the loopback interface (tests)\n"
-            "  --record DIR          record what the node consumes as a run directory (replayable)\n"
-            "  --duration S          stop after S seconds (default: run until SIGINT/SIGTERM)\n"
-            "  --checkpoint          checkpoint periodically and resume from a young checkpoint at start\n"
-            "                        ([persist] checkpoint)\n"
-            "replay options:\n"
-            "  --replay DIR          run directory to replay\n"
-            "  --timeline-period S   map snapshot period for map_timeline.csv in seconds (0: off; default 1)\n"
-            "  --resume FILE         resume from a checkpoint: its map, calibration and pose, the inputs from its\n"
-            "                        stamp on (an unusable file is set aside as FILE.bad-N; the run starts clean)\n"
-            "  --resume-skip S       ... and skip S more seconds of input (the restart's gap; default 0)\n"
-            "  -h, --help            this text\n");
+    fprintf(f, "usage: coneslam-node [--config FILE] [live options]         run live on CAN + DDS\n"
+               "       coneslam-node --replay RUN_DIR --out OUT_DIR [options] replay a recorded run\n"
+               "\n"
+               "Live: wheel speeds and steering from SocketCAN ([can] can_interface), cone detections from DDS\n"
+               "topic rt/perception/cones (eufs_msgs/ConeArrayWithCovariance, frame base_footprint); publishes\n"
+               "rt/slam/map, rt/slam/map_updates, rt/slam/pose (nav_msgs/Odometry) and rt/slam/status on\n"
+               "[dds] domain_id. SIGINT/SIGTERM stop it cleanly (final map and stats into --out).\n"
+               "Replay: feeds RUN_DIR (can.log, cones.jsonl, optional meta.json and track.csv) through the same\n"
+               "loop and writes map.csv, poses.csv, map_timeline.csv and stats.json into OUT_DIR.\n"
+               "\n"
+               "options:\n"
+               "  --config FILE         INI config (see config/coneslam.ini); defaults apply without it\n"
+               "  --algorithm NAME      fastslam2 (default) or ekf; overrides the config\n"
+               "  --seed N              PRNG seed (unsigned 64-bit); overrides the config\n"
+               "  --out DIR             output directory for map.csv, poses.csv, stats.json (created if missing)\n"
+               "  --no-yaw-rate         ignore the yaw-rate frames even when the bus or log has them\n"
+               "  --save-map FILE       write the map file at the end of the run ([persist] save_map)\n"
+               "  --map FILE            start on a known map: a map file or a track CSV ([persist] start_map)\n"
+               "  --checkpoint-dir DIR  checkpoints into DIR/checkpoint.map ([persist] checkpoint_dir; live: also\n"
+               "                        turns checkpoints and resume on; replay: checkpoints by frame stamp)\n"
+               "live options:\n"
+               "  --can IFACE           CAN interface (overrides [can] can_interface), e.g. can0 or vcan0\n"
+               "  --domain N            DDS domain id (overrides [dds] domain_id)\n"
+               "  --dds-loopback        keep DDS on the loopback interface (tests)\n"
+               "  --record DIR          record what the node consumes as a run directory (replayable)\n"
+               "  --duration S          stop after S seconds (default: run until SIGINT/SIGTERM)\n"
+               "  --checkpoint          checkpoint periodically and resume from a young checkpoint at start\n"
+               "                        ([persist] checkpoint)\n"
+               "replay options:\n"
+               "  --replay DIR          run directory to replay\n"
+               "  --timeline-period S   map snapshot period for map_timeline.csv in seconds (0: off; default 1)\n"
+               "  --resume FILE         resume from a checkpoint: its map, calibration and pose, the inputs from its\n"
+               "                        stamp on (an unusable file is set aside as FILE.bad-N; the run starts clean)\n"
+               "  --resume-skip S       ... and skip S more seconds of input (the restart's gap; default 0)\n"
+               "  -h, --help            this text\n");
 }
 
 typedef struct {
     cs_node_loop_t *loop;
     cs_outputs_t *out;
-    cs_checkpoint_t *ckpt;        /* NULL: no checkpoints */
-    bool persist_fault;           /* a resume file was refused (until a checkpoint is written) */
-    int64_t skip_until_us;        /* --resume: inputs arriving before this are not fed (0: none) */
+    cs_checkpoint_t *ckpt; /* NULL: no checkpoints */
+    bool persist_fault;    /* a resume file was refused (until a checkpoint is written) */
+    int64_t skip_until_us; /* --resume: inputs arriving before this are not fed (0: none) */
     bool have_last_frame;
     int64_t last_frame_stamp_us;
     cs_health_t health;
@@ -152,11 +151,11 @@ static void frame_hook(void *vctx, const cs_node_loop_t *loop, cs_time_us_t stam
 /* stats.json's "persist" block (only when a persistence feature is in use: the golden outputs of a
  * default replay stay as they were). */
 typedef struct {
-    const char *start;            /* "resume", "map" or "none" */
+    const char *start; /* "resume", "map" or "none" */
     const char *start_file;
-    int load_status;              /* cs_slam_load_map's, or 1: not tried */
+    int load_status; /* cs_slam_load_map's, or 1: not tried */
     uint32_t start_cones;
-    bool refused;                 /* the resume file was unusable (set aside) */
+    bool refused; /* the resume file was unusable (set aside) */
     cs_checkpoint_t *ckpt;
     const char *save_map;
     bool saved;
@@ -184,9 +183,10 @@ static void persist_stats_json(FILE *f, const void *vctx) {
     if (p->ckpt != NULL) {
         cs_checkpoint_stats_t s;
         cs_checkpoint_stats(p->ckpt, &s);
-        fprintf(f, ", \"checkpoints\": {\"snapshots\": %llu, \"superseded\": %llu, \"written\": %llu, "
-                   "\"failed\": %llu, \"last_stamp_us\": %lld, \"last_bytes\": %llu, \"max_snapshot_us\": %.1f, "
-                   "\"mean_snapshot_us\": %.1f, \"max_format_us\": %.1f, \"max_write_us\": %.1f}",
+        fprintf(f,
+                ", \"checkpoints\": {\"snapshots\": %llu, \"superseded\": %llu, \"written\": %llu, "
+                "\"failed\": %llu, \"last_stamp_us\": %lld, \"last_bytes\": %llu, \"max_snapshot_us\": %.1f, "
+                "\"mean_snapshot_us\": %.1f, \"max_format_us\": %.1f, \"max_write_us\": %.1f}",
                 (unsigned long long)s.snapshots, (unsigned long long)s.superseded, (unsigned long long)s.written,
                 (unsigned long long)s.failed, (long long)s.last_stamp_us, (unsigned long long)s.last_bytes,
                 (double)s.max_snapshot_ns / 1e3,
@@ -199,7 +199,7 @@ static void persist_stats_json(FILE *f, const void *vctx) {
             p->saved_cones, p->saved_bytes);
 }
 
-static cs_mapfile_t g_known;          /* the map the node starts on (resume or --map) */
+static cs_mapfile_t g_known; /* the map the node starts on (resume or --map) */
 static char g_filebuf[CS_MAPFILE_MAX_BYTES];
 static cs_checkpoint_t g_ckpt;
 

@@ -69,8 +69,7 @@ static bool yaw_frame(cs_can_odom_t *d, const uint8_t *data, uint8_t len, int64_
     return false;
 }
 
-static bool speeds_frame(cs_can_odom_t *d, const uint8_t *data, uint8_t len, int64_t stamp_us,
-                         cs_odom_sample_t *out) {
+static bool speeds_frame(cs_can_odom_t *d, const uint8_t *data, uint8_t len, int64_t stamp_us, cs_odom_sample_t *out) {
     struct adsdv_2021_vcu_ai_interface_v2_vcu2_ai_speeds_t m;
     if (len != ADSDV_2021_VCU_AI_INTERFACE_V2_VCU2_AI_SPEEDS_LENGTH) {
         d->counters.rejected_length++;
@@ -120,14 +119,9 @@ bool cs_can_odom_frame(cs_can_odom_t *d, uint32_t id, const uint8_t *data, uint8
         return false;
     }
     switch (id) {
-    case ADSDV_2021_VCU_AI_INTERFACE_V2_VCU2_AI_SPEEDS_FRAME_ID:
-        return speeds_frame(d, data, len, stamp_us, out);
-    case ADSDV_2021_VCU_AI_INTERFACE_V2_VCU2_AI_STEER_FRAME_ID:
-        return steer_frame(d, data, len, stamp_us);
-    case ADSDV_2021_VCU_AI_INTERFACE_V2_AI2_LOG_DYNAMICS2_FRAME_ID:
-        return yaw_frame(d, data, len, stamp_us);
-    default:
-        d->counters.ignored_id++;
-        return false;
+    case ADSDV_2021_VCU_AI_INTERFACE_V2_VCU2_AI_SPEEDS_FRAME_ID: return speeds_frame(d, data, len, stamp_us, out);
+    case ADSDV_2021_VCU_AI_INTERFACE_V2_VCU2_AI_STEER_FRAME_ID: return steer_frame(d, data, len, stamp_us);
+    case ADSDV_2021_VCU_AI_INTERFACE_V2_AI2_LOG_DYNAMICS2_FRAME_ID: return yaw_frame(d, data, len, stamp_us);
+    default: d->counters.ignored_id++; return false;
     }
 }

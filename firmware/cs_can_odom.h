@@ -20,17 +20,17 @@ typedef struct {
     uint64_t speeds;
     uint64_t steers;
     uint64_t yaw_rates;
-    uint64_t ignored_id;        /* ids on the bus that carry nothing for SLAM */
+    uint64_t ignored_id; /* ids on the bus that carry nothing for SLAM */
     uint64_t rejected_length;
-    uint64_t rejected_range;    /* a signal outside its DBC range */
+    uint64_t rejected_range; /* a signal outside its DBC range */
     uint64_t rejected_unpack;
     uint64_t speeds_without_steer; /* wheel speeds before any steering (or with steering too old) */
     uint64_t samples;
 } cs_can_counters_t;
 
 typedef struct {
-    int64_t steer_max_age_us;     /* steering older than this does not go into a sample */
-    int64_t yaw_rate_max_age_us;  /* a yaw rate older than this is left out of a sample */
+    int64_t steer_max_age_us;    /* steering older than this does not go into a sample */
+    int64_t yaw_rate_max_age_us; /* a yaw rate older than this is left out of a sample */
     bool use_yaw_rate;
     bool have_steer;
     int64_t steer_stamp_us;

@@ -26,34 +26,34 @@
 #define CS_CHECKPOINT_NAME "checkpoint.map"
 
 typedef struct {
-    uint64_t snapshots;          /* handed to the writer */
-    uint64_t superseded;         /* replaced by a newer one before the writer took them */
-    uint64_t written;            /* files written and renamed into place */
-    uint64_t failed;             /* writes that failed (the previous file stays) */
-    bool last_failed;            /* the newest write failed */
-    int64_t last_stamp_us;       /* stamp of the newest file written */
-    uint64_t max_snapshot_ns;    /* loop thread: the longest snapshot ... */
-    uint64_t sum_snapshot_ns;    /* ... and the sum of all (mean = sum / snapshots) */
-    uint64_t max_format_ns;      /* writer: the longest serialisation into text */
-    uint64_t max_write_ns;       /* writer: the longest write + fsync + rename + directory fsync */
-    uint64_t last_bytes;         /* size of the newest file */
+    uint64_t snapshots;       /* handed to the writer */
+    uint64_t superseded;      /* replaced by a newer one before the writer took them */
+    uint64_t written;         /* files written and renamed into place */
+    uint64_t failed;          /* writes that failed (the previous file stays) */
+    bool last_failed;         /* the newest write failed */
+    int64_t last_stamp_us;    /* stamp of the newest file written */
+    uint64_t max_snapshot_ns; /* loop thread: the longest snapshot ... */
+    uint64_t sum_snapshot_ns; /* ... and the sum of all (mean = sum / snapshots) */
+    uint64_t max_format_ns;   /* writer: the longest serialisation into text */
+    uint64_t max_write_ns;    /* writer: the longest write + fsync + rename + directory fsync */
+    uint64_t last_bytes;      /* size of the newest file */
     char last_error[256];
 } cs_checkpoint_stats_t;
 
 typedef enum {
     CS_CKPT_SLOT_FREE = 0,
-    CS_CKPT_SLOT_FILLING = 1,    /* the loop is taking a snapshot into it */
-    CS_CKPT_SLOT_READY = 2,      /* waits for the writer */
-    CS_CKPT_SLOT_WRITING = 3     /* the writer formats and writes it */
+    CS_CKPT_SLOT_FILLING = 1, /* the loop is taking a snapshot into it */
+    CS_CKPT_SLOT_READY = 2,   /* waits for the writer */
+    CS_CKPT_SLOT_WRITING = 3  /* the writer formats and writes it */
 } cs_ckpt_slot_state_t;
 
 typedef struct {
     bool open;
-    char path[4096];             /* DIR/checkpoint.map */
+    char path[4096]; /* DIR/checkpoint.map */
     int64_t period_us;
     /* loop side */
     bool have_next;
-    int64_t next_us;             /* stamp at or after which the next periodic checkpoint is due */
+    int64_t next_us; /* stamp at or after which the next periodic checkpoint is due */
     bool have_be;
     uint32_t closures, adoptions;
     /* shared, under mu */
@@ -84,9 +84,9 @@ void cs_checkpoint_stats(cs_checkpoint_t *c, cs_checkpoint_stats_t *out);
 void cs_checkpoint_close(cs_checkpoint_t *c);
 
 typedef enum {
-    CS_RESUME_NONE = 0,          /* no file there */
-    CS_RESUME_OK = 1,            /* *out holds a valid file */
-    CS_RESUME_BAD = 2            /* unusable: set aside (renamed), msg says why and where */
+    CS_RESUME_NONE = 0, /* no file there */
+    CS_RESUME_OK = 1,   /* *out holds a valid file */
+    CS_RESUME_BAD = 2   /* unusable: set aside (renamed), msg says why and where */
 } cs_resume_t;
 
 /* Reads path (a checkpoint or a map file) into *out. An unusable file (unreadable, truncated, wrong

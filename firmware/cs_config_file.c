@@ -50,17 +50,15 @@ static const cs_node_choice_t k_algorithms[] = {
 
 #define N_SIZE(field) sizeof(((cs_node_config_t *)0)->field)
 #define N_ROW(sec, field, type, unit, def, lo, hi, choices, doc) \
-    {#field, sec, unit, doc, type, offsetof(cs_node_config_t, field), N_SIZE(field), def, lo, hi, choices}
+    { #field, sec, unit, doc, type, offsetof(cs_node_config_t, field), N_SIZE(field), def, lo, hi, choices }
 /* One macro per type; lo/hi are strings (or NULL for the field type's limit), def is the text the file
  * shows. */
 #define N_STRING(sec, field, def, doc) N_ROW(sec, field, CS_NODE_KEY_STRING, "", def, NULL, NULL, NULL, doc)
 #define N_BOOL(sec, field, def, doc) N_ROW(sec, field, CS_NODE_KEY_BOOL, "", def, NULL, NULL, NULL, doc)
 #define N_INT(sec, field, unit, def, lo, hi, doc) N_ROW(sec, field, CS_NODE_KEY_INT, unit, def, lo, hi, NULL, doc)
 #define N_UINT(sec, field, unit, def, lo, hi, doc) N_ROW(sec, field, CS_NODE_KEY_UINT, unit, def, lo, hi, NULL, doc)
-#define N_DOUBLE(sec, field, unit, def, lo, hi, doc) \
-    N_ROW(sec, field, CS_NODE_KEY_DOUBLE, unit, def, lo, hi, NULL, doc)
-#define N_CHOICE(sec, field, def, choices, doc) \
-    N_ROW(sec, field, CS_NODE_KEY_CHOICE, "", def, NULL, NULL, choices, doc)
+#define N_DOUBLE(sec, field, unit, def, lo, hi, doc) N_ROW(sec, field, CS_NODE_KEY_DOUBLE, unit, def, lo, hi, NULL, doc)
+#define N_CHOICE(sec, field, def, choices, doc) N_ROW(sec, field, CS_NODE_KEY_CHOICE, "", def, NULL, NULL, choices, doc)
 
 static const cs_node_key_info_t k_node_keys[] = {
     N_CHOICE("node", algorithm, "fastslam2", k_algorithms,
@@ -243,11 +241,11 @@ static const char *unit_suffix(const char *unit) {
 
 typedef enum {
     NUM_OK = 0,
-    NUM_EMPTY,        /* nothing after '=' */
-    NUM_SYNTAX,       /* not a number, or trailing junk */
-    NUM_NONFINITE,    /* nan, inf, or a double overflow (1e999) */
-    NUM_FRACTION,     /* a number, but not written as an integer */
-    NUM_RANGE         /* an integer beyond what the field type holds */
+    NUM_EMPTY,     /* nothing after '=' */
+    NUM_SYNTAX,    /* not a number, or trailing junk */
+    NUM_NONFINITE, /* nan, inf, or a double overflow (1e999) */
+    NUM_FRACTION,  /* a number, but not written as an integer */
+    NUM_RANGE      /* an integer beyond what the field type holds */
 } cs_num_status_t;
 
 static cs_num_status_t parse_double(const char *s, double *out) {
@@ -348,16 +346,13 @@ static cs_status_t value_error(char *err, size_t err_len, const char *section, c
         msg_set(err, err_len, "%s.%s = '%s' is not a finite number", section, name, show(text).s);
         break;
     case NUM_FRACTION:
-        msg_set(err, err_len, "%s.%s = '%s' is not an integer (write digits only: no fraction, no exponent)",
-                section, name, show(text).s);
+        msg_set(err, err_len, "%s.%s = '%s' is not an integer (write digits only: no fraction, no exponent)", section,
+                name, show(text).s);
         break;
-    case NUM_RANGE:
-        return range_error(err, err_len, section, name, text, lo, hi, unit);
+    case NUM_RANGE: return range_error(err, err_len, section, name, text, lo, hi, unit);
     case NUM_SYNTAX:
     case NUM_OK:
-    default:
-        msg_set(err, err_len, "%s.%s = '%s' is not a number", section, name, show(text).s);
-        break;
+    default: msg_set(err, err_len, "%s.%s = '%s' is not a number", section, name, show(text).s); break;
     }
     return CS_E_PARAM;
 }
@@ -435,8 +430,8 @@ static cs_status_t parse_int_field(const cs_node_key_info_t *key, const char *te
     return CS_OK;
 }
 
-static cs_status_t parse_uint_field(const cs_node_key_info_t *key, const char *text, unsigned char *field,
-                                    char *err, size_t err_len) {
+static cs_status_t parse_uint_field(const cs_node_key_info_t *key, const char *text, unsigned char *field, char *err,
+                                    size_t err_len) {
     uint64_t type_hi;
     if (key->size == sizeof(uint32_t)) {
         type_hi = UINT32_MAX;
@@ -472,8 +467,8 @@ static cs_status_t parse_uint_field(const cs_node_key_info_t *key, const char *t
     return CS_OK;
 }
 
-static cs_status_t parse_double_field(const cs_node_key_info_t *key, const char *text, unsigned char *field,
-                                      char *err, size_t err_len) {
+static cs_status_t parse_double_field(const cs_node_key_info_t *key, const char *text, unsigned char *field, char *err,
+                                      size_t err_len) {
     if (key->size != sizeof(double)) {
         return bad_row(key, err, err_len, "DOUBLE field is not a double");
     }
@@ -497,8 +492,8 @@ static cs_status_t parse_double_field(const cs_node_key_info_t *key, const char 
     return CS_OK;
 }
 
-static cs_status_t parse_choice_field(const cs_node_key_info_t *key, const char *text, unsigned char *field,
-                                      char *err, size_t err_len) {
+static cs_status_t parse_choice_field(const cs_node_key_info_t *key, const char *text, unsigned char *field, char *err,
+                                      size_t err_len) {
     if (key->size != sizeof(int) || key->choices == NULL || key->choices[0].name == NULL) {
         return bad_row(key, err, err_len, "CHOICE needs an int-sized field and at least one choice");
     }
@@ -569,21 +564,15 @@ static cs_status_t node_value_parse(const cs_node_key_info_t *key, const char *t
         memcpy(field, &v, sizeof v);
         return CS_OK;
     }
-    case CS_NODE_KEY_INT:
-        return parse_int_field(key, text, field, err, err_len);
-    case CS_NODE_KEY_UINT:
-        return parse_uint_field(key, text, field, err, err_len);
-    case CS_NODE_KEY_DOUBLE:
-        return parse_double_field(key, text, field, err, err_len);
-    case CS_NODE_KEY_CHOICE:
-        return parse_choice_field(key, text, field, err, err_len);
-    default:
-        return bad_row(key, err, err_len, "unknown type");
+    case CS_NODE_KEY_INT: return parse_int_field(key, text, field, err, err_len);
+    case CS_NODE_KEY_UINT: return parse_uint_field(key, text, field, err, err_len);
+    case CS_NODE_KEY_DOUBLE: return parse_double_field(key, text, field, err, err_len);
+    case CS_NODE_KEY_CHOICE: return parse_choice_field(key, text, field, err, err_len);
+    default: return bad_row(key, err, err_len, "unknown type");
     }
 }
 
-cs_status_t cs_node_key_parse(const cs_node_key_info_t *key, const char *text, void *base, char *err,
-                              size_t err_len) {
+cs_status_t cs_node_key_parse(const cs_node_key_info_t *key, const char *text, void *base, char *err, size_t err_len) {
     msg_set(err, err_len, "%s", "");
     return node_value_parse(key, text, base, err, err_len);
 }
@@ -717,15 +706,15 @@ static const char *suggest_section(const char *typed) {
 /* ---- the load: a reader that feeds inih, a handler that applies pairs ----------------------------- */
 
 typedef struct {
-    const char *file;               /* for messages */
-    FILE *fp;                       /* either fp ... */
-    const char *text;               /* ... or text */
+    const char *file; /* for messages */
+    FILE *fp;         /* either fp ... */
+    const char *text; /* ... or text */
     size_t pos;
-    int read_errno;                 /* errno of a failed read, 0 if none */
-    int line;                       /* lines handed to inih so far = the line inih is on */
-    bool key_in_section;            /* mirrors inih's "previous name": an indented line would continue it */
+    int read_errno;      /* errno of a failed read, 0 if none */
+    int line;            /* lines handed to inih so far = the line inih is on */
+    bool key_in_section; /* mirrors inih's "previous name": an indented line would continue it */
     char last_key[CS_SHOW_MAX + 4];
-    cs_node_config_t cfg;           /* defaults, then the file; copied out only on success */
+    cs_node_config_t cfg; /* defaults, then the file; copied out only on success */
     uint32_t n_core;
     const cs_param_info_t *core;
     int core_line[CS_CONFIG_MAX_ROWS]; /* line that set each row, 0 = not set */
@@ -786,8 +775,10 @@ static void classify_line(cs_load_t *ld, const char *line) {
         return; /* blank or comment */
     }
     if (s > p && ld->key_in_section) {
-        fail_at(ld, ld->line, "indented line would continue the value of '%s' (values are one line; remove the "
-                "indentation)", ld->last_key);
+        fail_at(ld, ld->line,
+                "indented line would continue the value of '%s' (values are one line; remove the "
+                "indentation)",
+                ld->last_key);
         return;
     }
     if (*s == '[') {

@@ -91,7 +91,7 @@ typedef struct {
     const uint8_t *p;
     size_t len;
     size_t pos;
-    size_t align8;   /* 8 for XCDR1, 4 for XCDR2 */
+    size_t align8; /* 8 for XCDR1, 4 for XCDR2 */
     bool le;
     bool xcdr2;
     bool ok;
@@ -622,8 +622,10 @@ cs_dds_take_t cs_dds_take_cones(cs_dds_t *d, cs_time_us_t now_us, cs_frame_t *ou
                 ddsi_serdata_to_ser(sd, 0, 16, d->cdr);
                 const bool le = (d->cdr[1] & 1u) != 0;
                 const uint8_t *b = d->cdr + 12;
-                const uint32_t id_len = le ? (uint32_t)b[0] | (uint32_t)b[1] << 8 | (uint32_t)b[2] << 16 | (uint32_t)b[3] << 24
-                                           : (uint32_t)b[3] | (uint32_t)b[2] << 8 | (uint32_t)b[1] << 16 | (uint32_t)b[0] << 24;
+                const uint32_t id_len = le ? (uint32_t)b[0] | (uint32_t)b[1] << 8 | (uint32_t)b[2] << 16 |
+                                                 (uint32_t)b[3] << 24
+                                           : (uint32_t)b[3] | (uint32_t)b[2] << 8 | (uint32_t)b[1] << 16 |
+                                                 (uint32_t)b[0] << 24;
                 if (id_len > CS_DDS_FRAME_ID_MAX + 1u) {
                     why = CS_DDS_REJECT_FRAME_ID;
                 }
@@ -742,9 +744,10 @@ cs_status_t cs_dds_publish_landmarks(cs_dds_t *d, const cs_landmark_t *lms, uint
         c->covariance[2] = lm->cov_xy_m2;
         c->covariance[3] = lm->cov_yy_m2;
     }
-    dds_sequence_eufs_msgs_msg_dds__ConeWithCovariance_ *seqs[5] = {
-        &d->map_msg.blue_cones, &d->map_msg.yellow_cones, &d->map_msg.orange_cones, &d->map_msg.big_orange_cones,
-        &d->map_msg.unknown_color_cones};
+    dds_sequence_eufs_msgs_msg_dds__ConeWithCovariance_ *seqs[5] = {&d->map_msg.blue_cones, &d->map_msg.yellow_cones,
+                                                                    &d->map_msg.orange_cones,
+                                                                    &d->map_msg.big_orange_cones,
+                                                                    &d->map_msg.unknown_color_cones};
     for (int s = 0; s < 5; s++) {
         seqs[s]->_buffer = d->map_cones + start[s];
         seqs[s]->_length = seqs[s]->_maximum = count[s];

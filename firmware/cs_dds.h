@@ -166,8 +166,10 @@ typedef enum {
 } cs_dds_mode_t;
 
 /* Status.backend_mode carries cs_mode_t as it is: the IDL's constants are its values. */
-_Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_MAPPING == CS_MODE_MAPPING, "backend mode differs from the IDL");
-_Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_CLOSING == CS_MODE_CLOSING, "backend mode differs from the IDL");
+_Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_MAPPING == CS_MODE_MAPPING,
+               "backend mode differs from the IDL");
+_Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_CLOSING == CS_MODE_CLOSING,
+               "backend mode differs from the IDL");
 _Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_LOCALISING == CS_MODE_LOCALISING,
                "backend mode differs from the IDL");
 _Static_assert(coneslam_msgs_msg_Status_Constants_BACKEND_RELOCALISING == CS_MODE_RELOCALISING,
@@ -179,15 +181,15 @@ typedef struct {
     /* Cyclone XML configuration for the domain (e.g. cs_dds_loopback_config()); NULL leaves it to
      * CYCLONEDDS_URI and Cyclone's defaults. */
     const char *cyclone_config_xml;
-    const char *cones_topic;         /* DDS name of the input topic; default CS_DDS_TOPIC_CONES */
-    const char *expected_frame_id;   /* input header.frame_id; "" accepts any; default "base_footprint" */
-    const char *map_frame_id;        /* header.frame_id of map, updates, pose, status; default "map" */
-    const char *base_frame_id;       /* pose child_frame_id; default "base_footprint" */
-    double max_range_m;              /* a cone farther than this from the car rejects its sample; 100 */
-    int64_t max_age_us;              /* a stamp older than now - this is rejected; <= 0: no check; 500 ms */
-    int64_t max_future_us;           /* a stamp newer than now + this is rejected; < 0: no check; 100 ms */
-    uint32_t cones_depth;            /* reader history depth, 1..64; 4 */
-    uint32_t updates_depth;          /* map_updates writer history depth, 1..1024; 64 */
+    const char *cones_topic;       /* DDS name of the input topic; default CS_DDS_TOPIC_CONES */
+    const char *expected_frame_id; /* input header.frame_id; "" accepts any; default "base_footprint" */
+    const char *map_frame_id;      /* header.frame_id of map, updates, pose, status; default "map" */
+    const char *base_frame_id;     /* pose child_frame_id; default "base_footprint" */
+    double max_range_m;            /* a cone farther than this from the car rejects its sample; 100 */
+    int64_t max_age_us;            /* a stamp older than now - this is rejected; <= 0: no check; 500 ms */
+    int64_t max_future_us;         /* a stamp newer than now + this is rejected; < 0: no check; 100 ms */
+    uint32_t cones_depth;          /* reader history depth, 1..64; 4 */
+    uint32_t updates_depth;        /* map_updates writer history depth, 1..1024; 64 */
 } cs_dds_config_t;
 
 void cs_dds_config_default(cs_dds_config_t *cfg);
@@ -200,38 +202,38 @@ const char *cs_dds_loopback_config(void);
 
 typedef enum {
     CS_DDS_REJECT_NONE = 0,
-    CS_DDS_REJECT_MALFORMED,   /* unknown encoding, truncated, unterminated string, nanosec >= 1e9 */
-    CS_DDS_REJECT_NONFINITE,   /* a NaN or Inf in a cone's point or covariance */
-    CS_DDS_REJECT_RANGE,       /* a cone farther than max_range_m */
-    CS_DDS_REJECT_CAPACITY,    /* more cones than the caller's capacity (or the receive buffer) */
-    CS_DDS_REJECT_FRAME_ID,    /* frame_id is not expected_frame_id */
-    CS_DDS_REJECT_TOO_OLD,     /* stamp older than now - max_age_us */
-    CS_DDS_REJECT_FUTURE,      /* stamp newer than now + max_future_us */
+    CS_DDS_REJECT_MALFORMED, /* unknown encoding, truncated, unterminated string, nanosec >= 1e9 */
+    CS_DDS_REJECT_NONFINITE, /* a NaN or Inf in a cone's point or covariance */
+    CS_DDS_REJECT_RANGE,     /* a cone farther than max_range_m */
+    CS_DDS_REJECT_CAPACITY,  /* more cones than the caller's capacity (or the receive buffer) */
+    CS_DDS_REJECT_FRAME_ID,  /* frame_id is not expected_frame_id */
+    CS_DDS_REJECT_TOO_OLD,   /* stamp older than now - max_age_us */
+    CS_DDS_REJECT_FUTURE,    /* stamp newer than now + max_future_us */
     CS_DDS_REJECT_COUNT
 } cs_dds_reject_t;
 
 const char *cs_dds_reject_name(cs_dds_reject_t reason);
 
 typedef struct {
-    uint64_t samples;              /* cone samples with data taken from DDS */
-    uint64_t accepted;             /* passed validation, handed to the caller */
-    uint64_t cones_accepted;       /* cones in accepted samples */
+    uint64_t samples;                       /* cone samples with data taken from DDS */
+    uint64_t accepted;                      /* passed validation, handed to the caller */
+    uint64_t cones_accepted;                /* cones in accepted samples */
     uint64_t rejected[CS_DDS_REJECT_COUNT]; /* by reason; [CS_DDS_REJECT_NONE] stays 0 */
-    uint64_t no_data;              /* dispose/unregister notifications (no data), skipped */
-    uint64_t take_errors;          /* dds_takecdr failed */
+    uint64_t no_data;                       /* dispose/unregister notifications (no data), skipped */
+    uint64_t take_errors;                   /* dds_takecdr failed */
     uint64_t maps_published;
-    uint64_t updates_published;    /* messages */
+    uint64_t updates_published; /* messages */
     uint64_t poses_published;
     uint64_t statuses_published;
-    uint64_t writes_failed;        /* any dds_write that did not succeed (incl. would-block) */
-    uint64_t map_truncated;        /* landmarks left out of a map message (more than CS_DDS_MAP_CAP) */
+    uint64_t writes_failed; /* any dds_write that did not succeed (incl. would-block) */
+    uint64_t map_truncated; /* landmarks left out of a map message (more than CS_DDS_MAP_CAP) */
 } cs_dds_counters_t;
 
 /* ---- the adapter -------------------------------------------------------------------------------- */
 
 typedef struct {
     bool open;
-    dds_entity_t domain;           /* 0 when the domain comes from CYCLONEDDS_URI */
+    dds_entity_t domain; /* 0 when the domain comes from CYCLONEDDS_URI */
     dds_entity_t participant;
     dds_entity_t rd_cones;
     dds_entity_t wr_map, wr_updates, wr_pose, wr_status;
@@ -272,10 +274,10 @@ void cs_dds_close(cs_dds_t *d);
 /* ---- input -------------------------------------------------------------------------------------- */
 
 typedef enum {
-    CS_DDS_ERROR = -1,    /* dds_takecdr failed (counted) */
-    CS_DDS_NONE = 0,      /* nothing to take */
-    CS_DDS_FRAME = 1,     /* *out_frame holds a validated frame (cones in buf) */
-    CS_DDS_REJECTED = 2   /* a sample was taken and rejected: cs_dds_last_reject() says why */
+    CS_DDS_ERROR = -1,  /* dds_takecdr failed (counted) */
+    CS_DDS_NONE = 0,    /* nothing to take */
+    CS_DDS_FRAME = 1,   /* *out_frame holds a validated frame (cones in buf) */
+    CS_DDS_REJECTED = 2 /* a sample was taken and rejected: cs_dds_last_reject() says why */
 } cs_dds_take_t;
 
 /* Takes ONE cone sample (the oldest) without blocking, decodes it into buf[0..cap) and validates it
@@ -301,18 +303,18 @@ void cs_dds_wake(cs_dds_t *d);
 
 /* Limits the decoder checks; cs_dds_take_cones() uses the ones from the config. */
 typedef struct {
-    const char *expected_frame_id;   /* NULL or "" accepts any */
+    const char *expected_frame_id; /* NULL or "" accepts any */
     double max_range_m;
-    int64_t max_age_us;              /* <= 0: no check */
-    int64_t max_future_us;           /* < 0: no check */
+    int64_t max_age_us;    /* <= 0: no check */
+    int64_t max_future_us; /* < 0: no check */
 } cs_dds_limits_t;
 
 /* Decodes one serialised eufs_msgs/ConeArrayWithCovariance (the 4-byte encapsulation header first, as
  * ddsi_serdata_to_ser gives it) into buf[0..cap) and validates it. Pure: no allocation, no I/O, every
  * read bounds-checked against len. Returns CS_DDS_REJECT_NONE with *out filled (out->cones = buf), or the
  * first reason found. For tests and the fuzz target. */
-cs_dds_reject_t cs_dds_decode_cones(const uint8_t *cdr, size_t len, const cs_dds_limits_t *limits,
-                                    cs_time_us_t now_us, cs_frame_t *out, cs_cone_obs_t *buf, uint32_t cap);
+cs_dds_reject_t cs_dds_decode_cones(const uint8_t *cdr, size_t len, const cs_dds_limits_t *limits, cs_time_us_t now_us,
+                                    cs_frame_t *out, cs_cone_obs_t *buf, uint32_t cap);
 
 /* ROS 2 builtin_interfaces/Time to int64 microseconds (sec * 1e6 + nanosec / 1000) and back (floor). */
 cs_time_us_t cs_dds_stamp_to_us(int32_t sec, uint32_t nanosec);
@@ -336,8 +338,8 @@ CS_NODISCARD cs_status_t cs_dds_publish_updates(cs_dds_t *d, const cs_map_change
 
 /* Vehicle velocity in base_footprint, when the node has it (from odometry). */
 typedef struct {
-    double speed_mps;        /* forward */
-    double yaw_rate_radps;   /* counter-clockwise */
+    double speed_mps;      /* forward */
+    double yaw_rate_radps; /* counter-clockwise */
     double speed_var_m2ps2;
     double yaw_rate_var_rad2ps2;
 } cs_dds_twist_t;
@@ -353,8 +355,8 @@ CS_NODISCARD cs_status_t cs_dds_publish_pose(cs_dds_t *d, const cs_pose_estimate
 typedef struct {
     cs_time_us_t stamp_us;
     cs_dds_mode_t mode;
-    const char *algorithm;          /* "fastslam2" / "ekf" (truncated to 15 characters) */
-    uint32_t lap;                   /* laps closed as the core knows them: cs_backend_status_t.closures_accepted (0
+    const char *algorithm; /* "fastslam2" / "ekf" (truncated to 15 characters) */
+    uint32_t lap;          /* laps closed as the core knows them: cs_backend_status_t.closures_accepted (0
                                      * on the first lap, 1 once the lap closure is accepted; the back-end accepts one
                                      * closure per run and folds later laps in by re-solves, docs/backend.md) */
     uint32_t cones_in_map;
@@ -363,22 +365,21 @@ typedef struct {
     uint32_t latency_median_us, latency_p99_us, latency_max_us;
     uint64_t loop_slips;
     uint32_t loop_max_cycle_us;
-    uint64_t can_frames, can_odom_samples, can_ignored_id, can_rejected_length, can_rejected_range,
-        can_rejected_unpack;
-    uint64_t odom_rejected;         /* by the core */
+    uint64_t can_frames, can_odom_samples, can_ignored_id, can_rejected_length, can_rejected_range, can_rejected_unpack;
+    uint64_t odom_rejected; /* by the core */
     uint64_t cones_samples, cones_frames_accepted;
-    uint64_t cones_rejected_malformed, cones_rejected_nonfinite, cones_rejected_range, cones_rejected_capacity, cones_rejected_frame_id,
-        cones_rejected_too_old, cones_rejected_future;
-    uint64_t cones_rejected_core;   /* by the core: stale, future, before odometry */
-    uint32_t faults;                /* CS_DDS_FAULT_* */
+    uint64_t cones_rejected_malformed, cones_rejected_nonfinite, cones_rejected_range, cones_rejected_capacity,
+        cones_rejected_frame_id, cones_rejected_too_old, cones_rejected_future;
+    uint64_t cones_rejected_core; /* by the core: stale, future, before odometry */
+    uint32_t faults;              /* CS_DDS_FAULT_* */
     /* the lap-closure back-end (cs_backend_status_t) */
     cs_mode_t backend_mode;
     uint32_t closures_accepted, closures_rejected;
-    cs_time_us_t closure_stamp_us;  /* 0: no closure */
+    cs_time_us_t closure_stamp_us; /* 0: no closure */
     uint32_t closure_matches;
     double closure_shift_m, closure_rot_rad, closure_rms_m;
     uint32_t adoptions;
-    cs_time_us_t adopted_stamp_us;  /* 0: none */
+    cs_time_us_t adopted_stamp_us; /* 0: none */
 } cs_dds_status_t;
 
 /* Fills the fields that come from the core and from this adapter (cones in map, N_eff, the core's

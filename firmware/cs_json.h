@@ -23,11 +23,11 @@ typedef enum {
 
 typedef struct {
     cs_json_type_t type;
-    uint32_t start;        /* value text: [start, end) in the source; strings without the quotes */
+    uint32_t start; /* value text: [start, end) in the source; strings without the quotes */
     uint32_t end;
-    uint32_t key_start;    /* for members of an object: the key, without quotes */
+    uint32_t key_start; /* for members of an object: the key, without quotes */
     uint32_t key_end;
-    int32_t first_child;   /* arrays and objects */
+    int32_t first_child; /* arrays and objects */
     int32_t next_sibling;
     uint32_t n_children;
     bool bool_value;
@@ -40,7 +40,7 @@ typedef struct {
     uint32_t cap;
     uint32_t n;
     size_t err_offset;
-    const char *err;       /* static reason, or NULL */
+    const char *err; /* static reason, or NULL */
 } cs_json_doc_t;
 
 #define CS_JSON_MAX_DEPTH 16

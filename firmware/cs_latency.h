@@ -11,7 +11,7 @@ typedef struct {
     uint64_t count;
     uint64_t sum_ns;
     uint64_t max_ns;
-    uint64_t overflow;  /* samples beyond CS_LAT_MAX_US */
+    uint64_t overflow; /* samples beyond CS_LAT_MAX_US */
     uint32_t hist[CS_LAT_MAX_US];
 } cs_latency_t;
 

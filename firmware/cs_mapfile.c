@@ -126,11 +126,10 @@ static const char *const k_calib_u_names[N_CALIB_U] = {"n_standstill", "n_moving
 
 static double *calib_d(cs_calibration_t *c, int i) {
     double *const p[N_CALIB_D] = {
-        &c->gyro_bias_radps,          &c->gyro_bias_sigma_radps,
-        &c->wheel_diff_scale,         &c->wheel_diff_scale_sigma,
-        &c->wheel_diff_offset_radpm,  &c->wheel_diff_offset_sigma_radpm,
-        &c->steer_offset_rad,         &c->steer_offset_sigma_rad,
-        &c->understeer_radpmps2,      &c->understeer_sigma_radpmps2,
+        &c->gyro_bias_radps,           &c->gyro_bias_sigma_radps,   &c->wheel_diff_scale,
+        &c->wheel_diff_scale_sigma,    &c->wheel_diff_offset_radpm, &c->wheel_diff_offset_sigma_radpm,
+        &c->steer_offset_rad,          &c->steer_offset_sigma_rad,  &c->understeer_radpmps2,
+        &c->understeer_sigma_radpmps2,
     };
     return p[i];
 }
@@ -268,10 +267,10 @@ size_t cs_mapfile_write(const cs_mapfile_t *m, char *buf, size_t cap) {
 typedef struct {
     const char *buf;
     size_t len, pos;
-    uint32_t line;             /* number of the line in cur */
+    uint32_t line;                     /* number of the line in cur */
     char cur[CS_MAPFILE_MAX_LINE + 1]; /* the current line, NUL-terminated, without its newline */
     size_t cur_len;
-    size_t cur_start;          /* offset of the current line in buf */
+    size_t cur_start; /* offset of the current line in buf */
     cs_mapfile_error_t *err;
 } rd_t;
 
@@ -479,15 +478,15 @@ static cs_mapfile_status_t header_u64(rd_t *r, const char *key, uint64_t max, ui
 }
 
 /* Reads a header line and checks its key; "next" reads the line first. */
-#define NEXT()                                   \
-    do {                                         \
-        cs_mapfile_status_t st_ = next_line(r);  \
-        if (st_ != CS_MAPFILE_OK) return st_;    \
+#define NEXT() \
+    do { \
+        cs_mapfile_status_t st_ = next_line(r); \
+        if (st_ != CS_MAPFILE_OK) return st_; \
     } while (0)
-#define TRY(expr)                                \
-    do {                                         \
-        cs_mapfile_status_t st_ = (expr);        \
-        if (st_ != CS_MAPFILE_OK) return st_;    \
+#define TRY(expr) \
+    do { \
+        cs_mapfile_status_t st_ = (expr); \
+        if (st_ != CS_MAPFILE_OK) return st_; \
     } while (0)
 
 static cs_mapfile_status_t parse_header(rd_t *r, cs_mapfile_t *m) {
@@ -542,8 +541,7 @@ static cs_mapfile_status_t parse_header(rd_t *r, cs_mapfile_t *m) {
         }
     }
     if (!mode_ok) {
-        return fail(r, CS_MAPFILE_E_SYNTAX, "mode = '%.40s': expected a mode of the core (MAPPING, CLOSING, ...)",
-                    v);
+        return fail(r, CS_MAPFILE_E_SYNTAX, "mode = '%.40s': expected a mode of the core (MAPPING, CLOSING, ...)", v);
     }
     NEXT();
     TRY(header_u64(r, "closures", UINT32_MAX, &u));
@@ -651,8 +649,9 @@ static cs_mapfile_status_t parse_cone(rd_t *r, cs_landmark_t *lm) {
     lm->x_m = v[0], lm->y_m = v[1], lm->cov_xx_m2 = v[2], lm->cov_xy_m2 = v[3], lm->cov_yy_m2 = v[4];
     lm->confirmed = true;
     if (!cs_mapfile_cone_valid(lm)) {
-        return fail(r, CS_MAPFILE_E_RANGE, "cone %u out of range (|x|, |y| <= %g m, variances in [0, %g], "
-                                           "covariance positive semi-definite)",
+        return fail(r, CS_MAPFILE_E_RANGE,
+                    "cone %u out of range (|x|, |y| <= %g m, variances in [0, %g], "
+                    "covariance positive semi-definite)",
                     lm->id, CS_MAPFILE_MAX_COORD_M, CS_MAPFILE_MAX_VAR);
     }
     return CS_MAPFILE_OK;
@@ -733,8 +732,8 @@ cs_mapfile_status_t cs_mapfile_parse(const char *buf, size_t len, bool verify_cr
     }
     uint32_t have = cs_crc32(0, buf, r->cur_start);
     if (verify_crc && have != (uint32_t)crc) {
-        return fail(r, CS_MAPFILE_E_CHECKSUM, "checksum %08x, the body's is %08x: the file is corrupt",
-                    (uint32_t)crc, have);
+        return fail(r, CS_MAPFILE_E_CHECKSUM, "checksum %08x, the body's is %08x: the file is corrupt", (uint32_t)crc,
+                    have);
     }
     uint32_t dup;
     if (!ids_unique(out, &dup)) {
@@ -814,8 +813,9 @@ cs_mapfile_status_t cs_mapfile_parse_track_csv(const char *buf, size_t len, doub
         cs_landmark_t lm;
         memset(&lm, 0, sizeof lm);
         if (!parse_tag(f[0], fl[0], &lm.tag)) {
-            return fail(r, CS_MAPFILE_E_SYNTAX, "tag: expected blue, yellow, orange, big_orange, unknown, car_start "
-                                                "or midpoint");
+            return fail(r, CS_MAPFILE_E_SYNTAX,
+                        "tag: expected blue, yellow, orange, big_orange, unknown, car_start "
+                        "or midpoint");
         }
         if (out->n_cones >= CS_MAPFILE_MAX_CONES) {
             return fail(r, CS_MAPFILE_E_TOO_MANY, "more cones than this node holds (%u)",
@@ -842,8 +842,8 @@ cs_mapfile_status_t cs_mapfile_parse_track_csv(const char *buf, size_t len, doub
 
 /* ---- files --------------------------------------------------------------------------------------- */
 
-cs_mapfile_status_t cs_mapfile_read_file(const char *path, char *buf, size_t cap, bool allow_track,
-                                         double var_floor_m2, cs_mapfile_t *out, cs_mapfile_error_t *err) {
+cs_mapfile_status_t cs_mapfile_read_file(const char *path, char *buf, size_t cap, bool allow_track, double var_floor_m2,
+                                         cs_mapfile_t *out, cs_mapfile_error_t *err) {
     rd_t rd;
     memset(&rd, 0, sizeof rd);
     rd.err = err;

@@ -28,62 +28,62 @@
 
 #define CS_MAPFILE_VERSION 1u
 #define CS_MAPFILE_MAGIC "# coneslam-map v"
-#define CS_MAPFILE_MAX_LINE 256u          /* bytes of one line, its newline included */
+#define CS_MAPFILE_MAX_LINE 256u /* bytes of one line, its newline included */
 #define CS_MAPFILE_MAX_CONES CS_MAX_LANDMARKS
-#define CS_MAPFILE_MAX_HEADER_LINES 40u   /* magic, keys, calibration, the CSV header */
+#define CS_MAPFILE_MAX_HEADER_LINES 40u /* magic, keys, calibration, the CSV header */
 /* The largest file the writer produces (and the reader accepts): every line at its bound. */
 #define CS_MAPFILE_MAX_BYTES ((size_t)(CS_MAPFILE_MAX_HEADER_LINES + CS_MAPFILE_MAX_CONES + 1u) * CS_MAPFILE_MAX_LINE)
 
 /* Physical bounds of the values (a file beyond them is corrupt, not a map). */
-#define CS_MAPFILE_MAX_COORD_M 1e6        /* |x|, |y| */
-#define CS_MAPFILE_MAX_VAR 1e6            /* variances, m^2 or rad^2 */
-#define CS_MAPFILE_MAX_CALIB 1e3          /* |calibration value| */
+#define CS_MAPFILE_MAX_COORD_M 1e6 /* |x|, |y| */
+#define CS_MAPFILE_MAX_VAR 1e6     /* variances, m^2 or rad^2 */
+#define CS_MAPFILE_MAX_CALIB 1e3   /* |calibration value| */
 
 typedef enum {
-    CS_MAPFILE_KIND_MAP = 0,              /* --save-map: the map at the end of a run */
-    CS_MAPFILE_KIND_CHECKPOINT = 1,       /* a checkpoint of a running node */
-    CS_MAPFILE_KIND_TRACK = 2             /* read from a track CSV (never written as a map file) */
+    CS_MAPFILE_KIND_MAP = 0,        /* --save-map: the map at the end of a run */
+    CS_MAPFILE_KIND_CHECKPOINT = 1, /* a checkpoint of a running node */
+    CS_MAPFILE_KIND_TRACK = 2       /* read from a track CSV (never written as a map file) */
 } cs_mapfile_kind_t;
 
 typedef enum {
     CS_MAPFILE_OK = 0,
-    CS_MAPFILE_E_EMPTY = -1,              /* no bytes */
-    CS_MAPFILE_E_MAGIC = -2,              /* not a map file (first line) */
-    CS_MAPFILE_E_VERSION = -3,            /* a map file of another format version */
-    CS_MAPFILE_E_TRUNCATED = -4,          /* ends before its trailer (or without a final newline) */
-    CS_MAPFILE_E_LINE = -5,               /* a line longer than CS_MAPFILE_MAX_LINE, a NUL or CR byte */
-    CS_MAPFILE_E_SYNTAX = -6,             /* a line that is not what belongs there */
-    CS_MAPFILE_E_RANGE = -7,              /* a number that does not parse completely or is out of range */
-    CS_MAPFILE_E_TOO_MANY = -8,           /* more cones than CS_MAPFILE_MAX_CONES */
-    CS_MAPFILE_E_DUPLICATE = -9,          /* two cones with one id */
-    CS_MAPFILE_E_COUNT = -10,             /* cone rows differ from the declared count */
-    CS_MAPFILE_E_CHECKSUM = -11,          /* CRC mismatch */
-    CS_MAPFILE_E_TRAILING = -12,          /* bytes after the trailer */
-    CS_MAPFILE_E_TOO_BIG = -13,           /* more than CS_MAPFILE_MAX_BYTES (or the buffer's size) */
-    CS_MAPFILE_E_IO = -14,                /* cannot open, read or write the file */
-    CS_MAPFILE_E_ARG = -15                /* a null pointer, a buffer too small for the writer */
+    CS_MAPFILE_E_EMPTY = -1,     /* no bytes */
+    CS_MAPFILE_E_MAGIC = -2,     /* not a map file (first line) */
+    CS_MAPFILE_E_VERSION = -3,   /* a map file of another format version */
+    CS_MAPFILE_E_TRUNCATED = -4, /* ends before its trailer (or without a final newline) */
+    CS_MAPFILE_E_LINE = -5,      /* a line longer than CS_MAPFILE_MAX_LINE, a NUL or CR byte */
+    CS_MAPFILE_E_SYNTAX = -6,    /* a line that is not what belongs there */
+    CS_MAPFILE_E_RANGE = -7,     /* a number that does not parse completely or is out of range */
+    CS_MAPFILE_E_TOO_MANY = -8,  /* more cones than CS_MAPFILE_MAX_CONES */
+    CS_MAPFILE_E_DUPLICATE = -9, /* two cones with one id */
+    CS_MAPFILE_E_COUNT = -10,    /* cone rows differ from the declared count */
+    CS_MAPFILE_E_CHECKSUM = -11, /* CRC mismatch */
+    CS_MAPFILE_E_TRAILING = -12, /* bytes after the trailer */
+    CS_MAPFILE_E_TOO_BIG = -13,  /* more than CS_MAPFILE_MAX_BYTES (or the buffer's size) */
+    CS_MAPFILE_E_IO = -14,       /* cannot open, read or write the file */
+    CS_MAPFILE_E_ARG = -15       /* a null pointer, a buffer too small for the writer */
 } cs_mapfile_status_t;
 
 typedef struct {
     cs_mapfile_status_t status;
-    uint32_t line;                        /* 1-based line of the problem (0: the file as a whole) */
+    uint32_t line; /* 1-based line of the problem (0: the file as a whole) */
     char msg[192];
 } cs_mapfile_error_t;
 
 typedef struct {
     cs_mapfile_kind_t kind;
-    cs_time_us_t stamp_us;                /* the last processed frame's stamp (checkpoint), or the run's end */
-    int algorithm;                        /* cs_algorithm_t, or -1: none (a track) */
-    cs_mode_t mode;                       /* the back-end's mode when it was written */
-    uint32_t closures;                    /* closures accepted (the laps closed) */
-    uint32_t adoptions;                   /* corrected maps adopted */
+    cs_time_us_t stamp_us; /* the last processed frame's stamp (checkpoint), or the run's end */
+    int algorithm;         /* cs_algorithm_t, or -1: none (a track) */
+    cs_mode_t mode;        /* the back-end's mode when it was written */
+    uint32_t closures;     /* closures accepted (the laps closed) */
+    uint32_t adoptions;    /* corrected maps adopted */
     bool have_pose;
-    cs_pose_t pose;                       /* the car at stamp_us (a track: its car_start) */
-    double pose_cov[6];                   /* xx, xy, xyaw, yy, yyaw, yawyaw (m^2, m rad, rad^2) */
+    cs_pose_t pose;     /* the car at stamp_us (a track: its car_start) */
+    double pose_cov[6]; /* xx, xy, xyaw, yy, yyaw, yawyaw (m^2, m rad, rad^2) */
     bool have_calibration;
     cs_calibration_t calibration;
     uint32_t n_cones;
-    uint32_t n_skipped;                   /* writer: landmarks left out for values the reader would refuse */
+    uint32_t n_skipped;                        /* writer: landmarks left out for values the reader would refuse */
     cs_landmark_t cones[CS_MAPFILE_MAX_CONES]; /* confirmed, slot order */
 } cs_mapfile_t;
 
@@ -119,8 +119,8 @@ cs_mapfile_status_t cs_mapfile_parse_track_csv(const char *buf, size_t len, doub
 
 /* Reads path into buf (cap bytes) and parses it: a map file when it starts with the magic, else (only
  * when allow_track) a track CSV. */
-cs_mapfile_status_t cs_mapfile_read_file(const char *path, char *buf, size_t cap, bool allow_track,
-                                         double var_floor_m2, cs_mapfile_t *out, cs_mapfile_error_t *err);
+cs_mapfile_status_t cs_mapfile_read_file(const char *path, char *buf, size_t cap, bool allow_track, double var_floor_m2,
+                                         cs_mapfile_t *out, cs_mapfile_error_t *err);
 
 /* Writes buf[0..n) to path atomically: path.tmp in the same directory, write, fsync, rename, fsync of
  * the directory. On failure the old file (if any) is untouched and err says why. Blocking I/O. */

@@ -164,9 +164,11 @@ void cs_outputs_frame(cs_outputs_t *o, const cs_slam_t *slam, cs_time_us_t stamp
 }
 
 /* worst_stamp_us: the stamp of the slowest frame (< 0: not given, left out). */
-static void latency_json(FILE *f, const char *name, const cs_latency_t *l, bool histogram, cs_time_us_t worst_stamp_us) {
-    fprintf(f, "  \"%s\": {\"count\": %llu, \"median\": %.1f, \"p99\": %.1f, \"max\": %.1f, \"mean\": %.2f, "
-               "\"over_%d_us\": %llu",
+static void latency_json(FILE *f, const char *name, const cs_latency_t *l, bool histogram,
+                         cs_time_us_t worst_stamp_us) {
+    fprintf(f,
+            "  \"%s\": {\"count\": %llu, \"median\": %.1f, \"p99\": %.1f, \"max\": %.1f, \"mean\": %.2f, "
+            "\"over_%d_us\": %llu",
             name, (unsigned long long)l->count, cs_latency_quantile_us(l, 0.5), cs_latency_quantile_us(l, 0.99),
             cs_latency_max_us(l), cs_latency_mean_us(l), CS_LAT_MAX_US, (unsigned long long)l->overflow);
     if (worst_stamp_us >= 0) {
@@ -174,9 +176,9 @@ static void latency_json(FILE *f, const char *name, const cs_latency_t *l, bool 
     }
     if (histogram) {
         /* Log-spaced bins from 1 us to CS_LAT_MAX_US for plotting. */
-        static const uint32_t edges[] = {0,    2,    5,    10,   20,   50,    100,   150,   200,   300,  400,
-                                         500,  600,  700,  800,  900,  1000,  1250,  1500,  2000,  3000, 5000,
-                                         7500, 10000, 20000, 50000, CS_LAT_MAX_US};
+        static const uint32_t edges[] = {0,    2,    5,    10,   20,   50,    100,   150,   200,
+                                         300,  400,  500,  600,  700,  800,   900,   1000,  1250,
+                                         1500, 2000, 3000, 5000, 7500, 10000, 20000, 50000, CS_LAT_MAX_US};
         size_t ne = sizeof edges / sizeof edges[0];
         fprintf(f, ", \"histogram\": {\"edges_us\": [");
         for (size_t i = 0; i < ne; i++) {
@@ -201,12 +203,13 @@ static void calibration_json(FILE *s, const cs_slam_t *slam) {
     if (cs_slam_calibration(slam, &cal) != CS_OK) {
         return;
     }
-    fprintf(s, "  \"calibration\": {\"gyro_bias_radps\": %.9g, \"gyro_bias_sigma_radps\": %.9g, "
-               "\"wheel_diff_scale\": %.9g, \"wheel_diff_scale_sigma\": %.9g, "
-               "\"wheel_diff_offset_radpm\": %.9g, \"wheel_diff_offset_sigma_radpm\": %.9g, "
-               "\"steer_offset_rad\": %.9g, \"steer_offset_sigma_rad\": %.9g, "
-               "\"understeer_radpmps2\": %.9g, \"understeer_sigma_radpmps2\": %.9g, "
-               "\"n_standstill\": %u, \"n_moving\": %u, \"n_rejected\": %u},\n",
+    fprintf(s,
+            "  \"calibration\": {\"gyro_bias_radps\": %.9g, \"gyro_bias_sigma_radps\": %.9g, "
+            "\"wheel_diff_scale\": %.9g, \"wheel_diff_scale_sigma\": %.9g, "
+            "\"wheel_diff_offset_radpm\": %.9g, \"wheel_diff_offset_sigma_radpm\": %.9g, "
+            "\"steer_offset_rad\": %.9g, \"steer_offset_sigma_rad\": %.9g, "
+            "\"understeer_radpmps2\": %.9g, \"understeer_sigma_radpmps2\": %.9g, "
+            "\"n_standstill\": %u, \"n_moving\": %u, \"n_rejected\": %u},\n",
             cal.gyro_bias_radps, cal.gyro_bias_sigma_radps, cal.wheel_diff_scale, cal.wheel_diff_scale_sigma,
             cal.wheel_diff_offset_radpm, cal.wheel_diff_offset_sigma_radpm, cal.steer_offset_rad,
             cal.steer_offset_sigma_rad, cal.understeer_radpmps2, cal.understeer_sigma_radpmps2, cal.n_standstill,
@@ -219,29 +222,31 @@ static void backend_json(FILE *s, const cs_slam_t *slam) {
     if (cs_slam_backend_status(slam, &b) != CS_OK) {
         return;
     }
-    fprintf(s, "  \"backend\": {\"mode\": \"%s\", \"closures_accepted\": %u, \"closures_rejected\": %u, "
-               "\"closure_stamp_us\": %lld, \"adopted_stamp_us\": %lld, \"closure_matches\": %u, "
-               "\"closure_shift_m\": %.9g, \"closure_rot_rad\": %.9g, \"closure_rms_m\": %.9g, "
-               "\"keyframes\": %u, \"landmarks\": %u, \"observations\": %u, \"variables\": %u, "
-               "\"profile_entries\": %u, \"iterations\": %u, "
-               "\"slices\": %u, \"cost_initial\": %.9g, \"cost_final\": %.9g, \"max_correction_m\": %.9g, "
-               "\"record_overflow\": %llu, \"numeric_failures\": %llu, \"calib_gyro_bias_radps\": %.9g, "
-               "\"calib_curvature_radpm\": %.9g, \"calib_speed_scale\": %.9g, \"calib_slip_pmps2\": %.9g, "
-               "\"adoptions\": %u, \"frames_solving\": %llu},\n",
+    fprintf(s,
+            "  \"backend\": {\"mode\": \"%s\", \"closures_accepted\": %u, \"closures_rejected\": %u, "
+            "\"closure_stamp_us\": %lld, \"adopted_stamp_us\": %lld, \"closure_matches\": %u, "
+            "\"closure_shift_m\": %.9g, \"closure_rot_rad\": %.9g, \"closure_rms_m\": %.9g, "
+            "\"keyframes\": %u, \"landmarks\": %u, \"observations\": %u, \"variables\": %u, "
+            "\"profile_entries\": %u, \"iterations\": %u, "
+            "\"slices\": %u, \"cost_initial\": %.9g, \"cost_final\": %.9g, \"max_correction_m\": %.9g, "
+            "\"record_overflow\": %llu, \"numeric_failures\": %llu, \"calib_gyro_bias_radps\": %.9g, "
+            "\"calib_curvature_radpm\": %.9g, \"calib_speed_scale\": %.9g, \"calib_slip_pmps2\": %.9g, "
+            "\"adoptions\": %u, \"frames_solving\": %llu},\n",
             cs_mode_name(b.mode), b.closures_accepted, b.closures_rejected, (long long)b.closure_stamp_us,
             (long long)b.adopted_stamp_us, b.closure_matches, b.closure_shift_m, b.closure_rot_rad, b.closure_rms_m,
-            b.keyframes, b.landmarks, b.observations, b.variables, b.profile_entries, b.iterations, b.slices, b.cost_initial, b.cost_final,
-            b.max_correction_m, (unsigned long long)b.record_overflow, (unsigned long long)b.numeric_failures,
-            b.calib_gyro_bias_radps, b.calib_curvature_radpm, b.calib_speed_scale, b.calib_slip_pmps2, b.adoptions,
-            (unsigned long long)b.frames_solving);
+            b.keyframes, b.landmarks, b.observations, b.variables, b.profile_entries, b.iterations, b.slices,
+            b.cost_initial, b.cost_final, b.max_correction_m, (unsigned long long)b.record_overflow,
+            (unsigned long long)b.numeric_failures, b.calib_gyro_bias_radps, b.calib_curvature_radpm,
+            b.calib_speed_scale, b.calib_slip_pmps2, b.adoptions, (unsigned long long)b.frames_solving);
 #ifndef CS_NO_LOAD_MAP /* a core without known maps (cs_checkpoint.h) has no reloc fields */
     /* The re-localisation on a known map (cs_slam_load_map; docs/backend.md, "Known maps"). */
-    fprintf(s, "  \"reloc\": {\"loaded\": %s, \"found\": %s, \"failed\": %s, \"known_cones\": %u, \"frames\": %u, "
-               "\"searches\": %u, \"rejected\": %u, \"local_cones\": %u, \"matches\": %u, \"rival_matches\": %u, "
-               "\"rms_m\": %.9g, \"travel_m\": %.9g, \"stamp_us\": %lld, \"work\": %llu},\n",
+    fprintf(s,
+            "  \"reloc\": {\"loaded\": %s, \"found\": %s, \"failed\": %s, \"known_cones\": %u, \"frames\": %u, "
+            "\"searches\": %u, \"rejected\": %u, \"local_cones\": %u, \"matches\": %u, \"rival_matches\": %u, "
+            "\"rms_m\": %.9g, \"travel_m\": %.9g, \"stamp_us\": %lld, \"work\": %llu},\n",
             b.reloc_loaded ? "true" : "false", b.reloc_found ? "true" : "false", b.reloc_failed ? "true" : "false",
-            b.reloc_known_cones, b.reloc_frames, b.reloc_searches, b.reloc_rejected, b.reloc_local_cones, b.reloc_matches,
-            b.reloc_rival_matches, b.reloc_rms_m, b.reloc_travel_m, (long long)b.reloc_stamp_us,
+            b.reloc_known_cones, b.reloc_frames, b.reloc_searches, b.reloc_rejected, b.reloc_local_cones,
+            b.reloc_matches, b.reloc_rival_matches, b.reloc_rms_m, b.reloc_travel_m, (long long)b.reloc_stamp_us,
             (unsigned long long)b.reloc_work);
 #endif
 }
@@ -255,8 +260,8 @@ static void health_json(FILE *s, const cs_health_t *h) {
         if (name == NULL) {
             continue;
         }
-        fprintf(s, "%s\"%s\": {\"bit\": %u, \"set\": %s, \"raised\": %llu, \"cleared\": %llu}", sep, name,
-                1u << b, (h->faults >> b) & 1u ? "true" : "false", (unsigned long long)h->raised[b],
+        fprintf(s, "%s\"%s\": {\"bit\": %u, \"set\": %s, \"raised\": %llu, \"cleared\": %llu}", sep, name, 1u << b,
+                (h->faults >> b) & 1u ? "true" : "false", (unsigned long long)h->raised[b],
                 (unsigned long long)h->cleared[b]);
         sep = ", ";
     }
@@ -292,8 +297,9 @@ static void counters_json(FILE *s, const cs_counters_t *c) {
 #undef C
 }
 
-bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_t *loop, const cs_outputs_extra_t *extra,
-                       const char *algorithm, uint64_t seed, char *err, size_t err_len) {
+bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_t *loop,
+                       const cs_outputs_extra_t *extra, const char *algorithm, uint64_t seed, char *err,
+                       size_t err_len) {
     const cs_replay_counters_t *rc = extra != NULL ? extra->replay : NULL;
     cs_outputs_close(o);
     FILE *m = open_in(out_dir, "map.csv", err, err_len);
@@ -326,18 +332,20 @@ bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_
     counters_json(s, cs_slam_counters(loop->slam));
     calibration_json(s, loop->slam);
     backend_json(s, loop->slam);
-    fprintf(s, "  \"can\": {\"frames\": %llu, \"speeds\": %llu, \"steers\": %llu, \"yaw_rates\": %llu, "
-               "\"ignored_id\": %llu, \"rejected_length\": %llu, \"rejected_range\": %llu, \"rejected_unpack\": %llu, "
-               "\"speeds_without_steer\": %llu, \"samples\": %llu},\n",
+    fprintf(s,
+            "  \"can\": {\"frames\": %llu, \"speeds\": %llu, \"steers\": %llu, \"yaw_rates\": %llu, "
+            "\"ignored_id\": %llu, \"rejected_length\": %llu, \"rejected_range\": %llu, \"rejected_unpack\": %llu, "
+            "\"speeds_without_steer\": %llu, \"samples\": %llu},\n",
             (unsigned long long)cc->frames, (unsigned long long)cc->speeds, (unsigned long long)cc->steers,
             (unsigned long long)cc->yaw_rates, (unsigned long long)cc->ignored_id,
             (unsigned long long)cc->rejected_length, (unsigned long long)cc->rejected_range,
             (unsigned long long)cc->rejected_unpack, (unsigned long long)cc->speeds_without_steer,
             (unsigned long long)cc->samples);
     if (rc != NULL) {
-        fprintf(s, "  \"replay\": {\"can_lines\": %llu, \"can_malformed\": %llu, \"can_fd_or_remote\": %llu, "
-                   "\"cones_lines\": %llu, \"cones_malformed\": %llu, \"cones_bad_entries\": %llu, "
-                   "\"cones_over_line_cap\": %llu, \"out_of_order\": %llu},\n",
+        fprintf(s,
+                "  \"replay\": {\"can_lines\": %llu, \"can_malformed\": %llu, \"can_fd_or_remote\": %llu, "
+                "\"cones_lines\": %llu, \"cones_malformed\": %llu, \"cones_bad_entries\": %llu, "
+                "\"cones_over_line_cap\": %llu, \"out_of_order\": %llu},\n",
                 (unsigned long long)rc->can_lines, (unsigned long long)rc->can_malformed,
                 (unsigned long long)rc->can_fd_or_remote, (unsigned long long)rc->cones_lines,
                 (unsigned long long)rc->cones_malformed, (unsigned long long)rc->cones_bad_entries,

@@ -17,18 +17,18 @@ typedef struct {
     int64_t timeline_period_us;
     int64_t next_timeline_us;
     bool have_timeline;
-    FILE *faults;                 /* faults.csv: one row per change of the health word */
+    FILE *faults; /* faults.csv: one row per change of the health word */
     bool have_faults;
     uint32_t last_faults;
-    FILE *events;                 /* events.csv: the back-end's mode changes, closures and adoptions */
+    FILE *events; /* events.csv: the back-end's mode changes, closures and adoptions */
     bool have_backend;
     cs_backend_status_t last_backend;
 } cs_outputs_t;
 
 /* What stats.json carries beside the loop's and the core's counters. Any member may be NULL. */
 typedef struct {
-    const cs_replay_counters_t *replay;   /* replay: the run directory's line counters */
-    const cs_health_t *health;            /* the health word at the end, and its transitions per bit */
+    const cs_replay_counters_t *replay; /* replay: the run directory's line counters */
+    const cs_health_t *health;          /* the health word at the end, and its transitions per bit */
     /* live: writes the adapter's own blocks (DDS counters, loop slips: the rest of /slam/status), each
      * as `  "name": {...},\n` */
     void (*write_live)(FILE *f, const void *ctx);
@@ -56,7 +56,8 @@ void cs_outputs_faults(cs_outputs_t *o, cs_time_us_t t_us, uint32_t faults);
  * before cs_outputs_finish. Idempotent. */
 void cs_outputs_close(cs_outputs_t *o);
 /* Writes OUT_DIR/map.csv and OUT_DIR/stats.json and closes everything. */
-bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_t *loop, const cs_outputs_extra_t *extra,
-                       const char *algorithm, uint64_t seed, char *err, size_t err_len);
+bool cs_outputs_finish(cs_outputs_t *o, const char *out_dir, const cs_node_loop_t *loop,
+                       const cs_outputs_extra_t *extra, const char *algorithm, uint64_t seed, char *err,
+                       size_t err_len);
 
 #endif

@@ -171,7 +171,8 @@ static bool tag_of(const cs_json_doc_t *doc, int32_t node, cs_tag_t *tag) {
 }
 
 bool cs_replay_parse_cones_line(const char *line, size_t len, cs_replay_frame_t *frame, cs_cone_obs_t *cones,
-                                uint32_t cap, uint32_t *n, uint32_t *bad_entries, uint32_t *over_cap, const char **why) {
+                                uint32_t cap, uint32_t *n, uint32_t *bad_entries, uint32_t *over_cap,
+                                const char **why) {
     cs_json_doc_t doc;
     *n = 0;
     *bad_entries = 0;
@@ -204,8 +205,8 @@ bool cs_replay_parse_cones_line(const char *line, size_t len, cs_replay_frame_t 
         double x, y;
         cs_tag_t tag = CS_TAG_UNKNOWN;
         int32_t tn = cs_json_get(&doc, c, "tag");
-        if (!cs_json_number(&doc, cs_json_get(&doc, c, "x"), &x) || !cs_json_number(&doc, cs_json_get(&doc, c, "y"), &y) ||
-            (tn >= 0 && !tag_of(&doc, tn, &tag))) {
+        if (!cs_json_number(&doc, cs_json_get(&doc, c, "x"), &x) ||
+            !cs_json_number(&doc, cs_json_get(&doc, c, "y"), &y) || (tn >= 0 && !tag_of(&doc, tn, &tag))) {
             (*bad_entries)++;
             continue;
         }
@@ -360,7 +361,8 @@ static bool load_cones(cs_replay_t *r, const char *path, char *err, size_t err_l
         cs_replay_frame_t fr;
         uint32_t n, bad, over;
         const char *why = NULL;
-        if (!cs_replay_parse_cones_line(line, len, &fr, line_cones, CS_REPLAY_MAX_CONES_PER_LINE, &n, &bad, &over, &why)) {
+        if (!cs_replay_parse_cones_line(line, len, &fr, line_cones, CS_REPLAY_MAX_CONES_PER_LINE, &n, &bad, &over,
+                                        &why)) {
             r->counters.cones_malformed++;
             report(r, "%s:%llu: malformed perception line (%s): skipped", path, (unsigned long long)lineno, why);
             continue;
@@ -516,8 +518,10 @@ static void sort_by_arrival(const int64_t *key, uint32_t *idx, uint32_t *tmp, ui
             while (a < mid && b < hi) {
                 tmp[k++] = key[idx[b]] < key[idx[a]] ? idx[b++] : idx[a++];
             }
-            while (a < mid) tmp[k++] = idx[a++];
-            while (b < hi) tmp[k++] = idx[b++];
+            while (a < mid)
+                tmp[k++] = idx[a++];
+            while (b < hi)
+                tmp[k++] = idx[b++];
         }
         memcpy(idx, tmp, (size_t)n * sizeof *idx);
     }

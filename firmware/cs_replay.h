@@ -34,12 +34,12 @@ typedef struct {
 typedef struct {
     uint64_t can_lines;
     uint64_t can_malformed;
-    uint64_t can_fd_or_remote;   /* well-formed but not a classic data frame: skipped */
+    uint64_t can_fd_or_remote; /* well-formed but not a classic data frame: skipped */
     uint64_t cones_lines;
     uint64_t cones_malformed;
-    uint64_t cones_bad_entries;  /* a cone entry without finite x/y or with an unknown tag */
+    uint64_t cones_bad_entries; /* a cone entry without finite x/y or with an unknown tag */
     uint64_t cones_over_line_cap;
-    uint64_t out_of_order;       /* lines whose arrival time went backwards (sorted stably) */
+    uint64_t out_of_order; /* lines whose arrival time went backwards (sorted stably) */
 } cs_replay_counters_t;
 
 typedef struct {
@@ -50,10 +50,10 @@ typedef struct {
     cs_cone_obs_t *cones;
     uint32_t n_cones;
     bool have_start;
-    cs_pose_t start;            /* from track.csv's car_start, when present */
+    cs_pose_t start; /* from track.csv's car_start, when present */
     cs_replay_counters_t counters;
-    uint32_t messages;          /* problems printed so far (capped) */
-    FILE *log;                  /* where problems are reported (stderr) */
+    uint32_t messages; /* problems printed so far (capped) */
+    FILE *log;         /* where problems are reported (stderr) */
 } cs_replay_t;
 
 /* Loads DIR/can.log and DIR/cones.jsonl (both required), DIR/track.csv (optional: the start pose)

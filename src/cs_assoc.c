@@ -115,8 +115,8 @@ bool cs_mahalanobis2(double s[2][2], const double nu[2], double *d2, double *log
     return finite(v);
 }
 
-void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *pairs, uint32_t n_pairs,
-                    uint32_t n_obs, const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate) {
+void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
+                    const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate) {
     /* Insertion sort: stable, deterministic, and the pair lists are short. */
     for (uint32_t i = 1; i < n_pairs; i++) {
         cs_assoc_pair_t key = pairs[i];

@@ -36,8 +36,8 @@ bool cs_mahalanobis2(double s[2][2], const double nu[2], double *d2, double *log
  * the smallest d2 of observation k over all its candidates of any colour (HUGE_VAL if none). An
  * observation far from every landmark founds one only within obs_found_max_range_m (obs may be NULL:
  * no range limit); a match whose runner-up free landmark is within assoc_ambiguity_d2 is ambiguous. */
-void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *pairs, uint32_t n_pairs,
-                    uint32_t n_obs, const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate);
+void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
+                    const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate);
 
 /* Radius around a detection's world position in which landmark candidates are looked for: the base
  * radius widened by three sigmas of the detection's cross-range and of the pose's uncertainty

@@ -87,7 +87,8 @@ void cs_calib_yaw_rate(const cs_params_t *p, const cs_calib_t *c, const cs_calib
     double scale = 1.0 + c->x[CS_CAL_DIFF_SCALE];
     double rw = (in->wheel_yaw_radps - v * c->x[CS_CAL_DIFF_OFFSET]) / scale;
     double vw = (wheel_var(p) + v * v * c->P[CS_CAL_DIFF_OFFSET][CS_CAL_DIFF_OFFSET] +
-                 rw * rw * c->P[CS_CAL_DIFF_SCALE][CS_CAL_DIFF_SCALE]) / (scale * scale);
+                 rw * rw * c->P[CS_CAL_DIFF_SCALE][CS_CAL_DIFF_SCALE]) /
+                (scale * scale);
     cs_kin_t k = kinematic(p, c, in);
     double vk = kin_var(p, &k) + k.d_steer * k.d_steer * c->P[CS_CAL_STEER_OFFSET][CS_CAL_STEER_OFFSET] +
                 k.d_understeer * k.d_understeer * c->P[CS_CAL_UNDERSTEER][CS_CAL_UNDERSTEER];

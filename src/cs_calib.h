@@ -23,12 +23,12 @@
 /* What one odometry sample tells the calibration (speeds already in m/s with the nominal radius). */
 typedef struct {
     cs_time_us_t stamp_us;
-    double speed_mps;        /* rear-axle speed */
-    double steer_rad;        /* measured road-wheel angle */
-    double wheel_yaw_radps;  /* (v_RR - v_RL) / track width */
+    double speed_mps;       /* rear-axle speed */
+    double steer_rad;       /* measured road-wheel angle */
+    double wheel_yaw_radps; /* (v_RR - v_RL) / track width */
     bool has_gyro;
     double gyro_radps;
-    bool standstill;         /* all four wheels read zero */
+    bool standstill; /* all four wheels read zero */
 } cs_calib_input_t;
 
 void cs_calib_init(const cs_params_t *p, cs_calib_t *c);

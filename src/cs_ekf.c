@@ -395,8 +395,7 @@ static void tentative_promote(cs_slam_t *slam, uint32_t j, const cs_obs_t *o, ui
 
 /* A detection far from every landmark, joint, frozen or tentative, founds a tentative one (or, when one
  * observation confirms, a joint one at once). A full buffer is counted as a capacity overflow. */
-static void tentative_found(cs_slam_t *slam, const cs_obs_t *o, double mx, double my, double cov[2][2],
-                            uint32_t mark) {
+static void tentative_found(cs_slam_t *slam, const cs_obs_t *o, double mx, double my, double cov[2][2], uint32_t mark) {
     cs_ekf_t *e = &slam->u.ekf;
     const cs_params_t *p = &slam->params;
     if (p->lm_confirm_obs <= 1) {
@@ -537,9 +536,8 @@ static uint32_t build_pairs(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_obs
     for (uint32_t k = 0; k < n_obs; k++) {
         double wx = pose.x_m + cn * obs[k].x_m - sn * obs[k].y_m;
         double wy = pose.y_m + sn * obs[k].x_m + cn * obs[k].y_m;
-        e->n_cand[k] =
-            cs_grid_query(&e->grid, wx, wy, cs_assoc_search_radius_m(p, obs[k].range_m, var_xy, var_yaw),
-                          e->cand[k], CS_MAX_CANDIDATES, &overflow);
+        e->n_cand[k] = cs_grid_query(&e->grid, wx, wy, cs_assoc_search_radius_m(p, obs[k].range_m, var_xy, var_yaw),
+                                     e->cand[k], CS_MAX_CANDIDATES, &overflow);
         if (overflow) {
             slam->counters.candidates_truncated++;
         }
@@ -592,8 +590,8 @@ static void apply_match(cs_slam_t *slam, const cs_obs_t *o, uint32_t slot, uint3
         return;
     }
     int st = ms.index != CS_SLOT_NONE
-                 ? cs_ekf_shim_update(e->x, e->P, dim_of(e), CS_EKF_DIM, row_of(ms.index), ms.hx, ms.hm, ms.rr,
-                                      ms.nu, e->work)
+                 ? cs_ekf_shim_update(e->x, e->P, dim_of(e), CS_EKF_DIM, row_of(ms.index), ms.hx, ms.hm, ms.rr, ms.nu,
+                                      e->work)
                  : cs_ekf_shim_update_pose(e->x, e->P, dim_of(e), CS_EKF_DIM, ms.hx, ms.rr, ms.nu, e->work);
     if (st != 0) {
         slam->counters.numeric_failures++;

@@ -23,14 +23,12 @@ PMap map_p(double *P, uint32_t dim, uint32_t stride) noexcept {
 }
 
 // Symmetric element from lower-triangle storage.
-template <typename M>
-double sym(const M &p, Eigen::Index r, Eigen::Index c) noexcept {
+template <typename M> double sym(const M &p, Eigen::Index r, Eigen::Index c) noexcept {
     return r >= c ? p(r, c) : p(c, r);
 }
 
 // Column c of the symmetric matrix, from the lower triangle: row c's head above, column c below.
-template <typename M, typename V>
-void sym_col(const M &p, Eigen::Index dim, Eigen::Index c, V &&out) noexcept {
+template <typename M, typename V> void sym_col(const M &p, Eigen::Index dim, Eigen::Index c, V &&out) noexcept {
     out.head(c) = p.row(c).head(c).transpose();
     out.tail(dim - c) = p.col(c).segment(c, dim - c);
 }
@@ -45,7 +43,7 @@ Mat3 sym3(const PMap &p) noexcept {
     return m;
 }
 
-}  // namespace
+} // namespace
 
 extern "C" void cs_ekf_shim_predict(double *P, uint32_t dim, uint32_t stride, const double F[9],
                                     const double Q[9]) noexcept {
@@ -85,7 +83,7 @@ Mat25 h_full(const double Hx[6], const double Hm[4]) noexcept {
     return h;
 }
 
-}  // namespace
+} // namespace
 
 extern "C" void cs_ekf_shim_innovation(const double *P, uint32_t stride, uint32_t j, const double Hx[6],
                                        const double Hm[4], const double R[4], double S[4]) noexcept {
@@ -182,7 +180,7 @@ int joseph_update(double *x, double *P, uint32_t dim, uint32_t stride, const Eig
     return 0;
 }
 
-}  // namespace
+} // namespace
 
 extern "C" int cs_ekf_shim_update(double *x, double *P, uint32_t dim, uint32_t stride, uint32_t j, const double Hx[6],
                                   const double Hm[4], const double R[4], const double nu[2], double *work) noexcept {

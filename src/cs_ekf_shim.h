@@ -20,7 +20,8 @@ extern "C" {
 #endif
 
 /* P := F~ P F~^T + Q~ where F~ = diag(F, I) and Q~ = diag(Q, 0); F and Q are 3x3 row-major. */
-void cs_ekf_shim_predict(double *P, uint32_t dim, uint32_t stride, const double F[9], const double Q[9]) CS_SHIM_NOEXCEPT;
+void cs_ekf_shim_predict(double *P, uint32_t dim, uint32_t stride, const double F[9],
+                         const double Q[9]) CS_SHIM_NOEXCEPT;
 
 /* Innovation covariance S = H P H^T + R of one landmark observation, H = [Hx (2x3) at the pose,
  * Hm (2x2) at landmark j]. S is 2x2 row-major. */

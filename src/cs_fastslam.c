@@ -200,8 +200,8 @@ static void innovation_cov_t(double t[2][3], double hx[2][3], double hm[2][2], c
     double u1x = hm[1][0] * lm->pxx_m2 + hm[1][1] * lm->pxy_m2, u1y = hm[1][0] * lm->pxy_m2 + hm[1][1] * lm->pyy_m2;
     s[0][0] = r[0][0] + t[0][0] * hx[0][0] + t[0][1] * hx[0][1] + t[0][2] * hx[0][2] + u0x * hm[0][0] + u0y * hm[0][1];
     s[1][1] = r[1][1] + t[1][0] * hx[1][0] + t[1][1] * hx[1][1] + t[1][2] * hx[1][2] + u1x * hm[1][0] + u1y * hm[1][1];
-    s[0][1] = s[1][0] =
-        r[0][1] + t[0][0] * hx[1][0] + t[0][1] * hx[1][1] + t[0][2] * hx[1][2] + u0x * hm[1][0] + u0y * hm[1][1];
+    s[0][1] = s[1][0] = r[0][1] + t[0][0] * hx[1][0] + t[0][1] * hx[1][1] + t[0][2] * hx[1][2] + u0x * hm[1][0] +
+                        u0y * hm[1][1];
 }
 
 /* S = Hx Q Hx^T + Hm Pm Hm^T + R. */
@@ -353,8 +353,8 @@ typedef struct {
 /* The cached prediction of slot's landmark from this particle's predicted pose, made the first time
  * the particle meets it in this frame: range, bearing and innovation covariance. Its ok folds in
  * what cs_mahalanobis2 checks of S (det > 0 and finite, S00 > 0), which depends on S only. */
-static uint32_t predict_once(cs_fastslam_t *fs, const cs_params_t *p, cs_fs_view_t *v, const cs_lm_t *lm,
-                             uint32_t slot, double range_m, uint32_t *n_pred) {
+static uint32_t predict_once(cs_fastslam_t *fs, const cs_params_t *p, cs_fs_view_t *v, const cs_lm_t *lm, uint32_t slot,
+                             double range_m, uint32_t *n_pred) {
     if (fs->pred_mark[slot] == v->pred_mark) {
         return fs->pred_idx[slot];
     }
@@ -364,7 +364,7 @@ static uint32_t predict_once(cs_fastslam_t *fs, const cs_params_t *p, cs_fs_view
     double hx[2][3], hm[2][2], r[2][2];
     bool ok = cs_obs_predict(&v->pred, lm->mx_m, lm->my_m, &fs->pred[ci].zr_m, &fs->pred[ci].zb_rad, hx, hm);
     if (ok) {
-        double (*s)[2] = fs->pred[ci].s;
+        double(*s)[2] = fs->pred[ci].s;
         cs_obs_noise(p, range_m, r);
         innovation_cov(hx, v->q, hm, lm, r, s);
         double det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
@@ -413,7 +413,7 @@ static uint32_t associate(cs_slam_t *slam, const cs_particle_t *pt, cs_fs_view_t
             if (!fs->pred[ci].ok) {
                 continue;
             }
-            double (*s)[2] = fs->pred[ci].s;
+            double(*s)[2] = fs->pred[ci].s;
             double nu[2] = {obs[k].range_m - fs->pred[ci].zr_m, cs_wrap_pi(obs[k].bearing_rad - fs->pred[ci].zb_rad)};
             double d2;
             if (!gate_d2(s, nu, &d2)) {
@@ -502,8 +502,8 @@ static void found_landmark(cs_slam_t *slam, cs_particle_t *pt, const cs_pose_t *
 
 /* Job 4, landmark updates from the sampled pose x: matched ones move (fixed ones only count), new
  * ones are founded unless the fixed map explains them; each one touched gets this update's mark. */
-static void update_landmarks(cs_slam_t *slam, cs_particle_t *pt, const cs_pose_t *x, double sin_yaw,
-                             double cos_yaw, const cs_obs_t *obs, uint32_t n_obs, uint32_t mark) {
+static void update_landmarks(cs_slam_t *slam, cs_particle_t *pt, const cs_pose_t *x, double sin_yaw, double cos_yaw,
+                             const cs_obs_t *obs, uint32_t n_obs, uint32_t mark) {
     cs_fastslam_t *fs = &slam->u.fs;
     const cs_params_t *p = &slam->params;
     const cs_assoc_scratch_t *sc = &fs->scratch;
@@ -528,7 +528,8 @@ static void update_landmarks(cs_slam_t *slam, cs_particle_t *pt, const cs_pose_t
             cs_lm_hit(p, lm, obs[k].tag);
             fs->hit_mark[slot] = mark;
             slam->counters.associations++;
-        } else if (sc->fate[k] == CS_OBS_NEW && near_fixed(slam, pt, x, sin_yaw, cos_yaw, &obs[k], k)) { /* NOLINT(bugprone-branch-clone) */
+        } else if (sc->fate[k] == CS_OBS_NEW &&
+                   near_fixed(slam, pt, x, sin_yaw, cos_yaw, &obs[k], k)) { /* NOLINT(bugprone-branch-clone) */
             /* Localisation: a detection next to the fixed map is that map's cone seen badly, not a new one
              * (counted as ambiguous, like the detection between gates below: a reason of its own). */
             slam->counters.ambiguous_ignored++;
@@ -703,16 +704,16 @@ static cs_pose_t frame_candidates(cs_slam_t *slam, const cs_motion_t *motion, co
     for (uint32_t k = 0; k < n_obs; k++) {
         double wx = mean.x_m + c * obs[k].x_m - s * obs[k].y_m;
         double wy = mean.y_m + s * obs[k].x_m + c * obs[k].y_m;
-        fs->n_cand[k] =
-            cs_grid_query(&fs->grid, wx, wy, cs_assoc_search_radius_m(p, obs[k].range_m, var_xy, var_yaw),
-                          fs->cand[k], CS_MAX_CANDIDATES, &overflow);
+        fs->n_cand[k] = cs_grid_query(&fs->grid, wx, wy, cs_assoc_search_radius_m(p, obs[k].range_m, var_xy, var_yaw),
+                                      fs->cand[k], CS_MAX_CANDIDATES, &overflow);
         if (overflow) {
             slam->counters.candidates_truncated++;
         }
         fs->new_slot[k] = CS_SLOT_NONE;
         /* From a particle's own pose: the base radius plus sqrt(new_landmark_chi2) cross-range sigmas,
          * so every landmark that could stop this detection founding a new one is still looked at. */
-        double rk = p->assoc_search_radius_m + cs_sqrt(p->new_landmark_chi2) * obs[k].range_m * p->obs_sigma_bearing_rad;
+        double rk = p->assoc_search_radius_m +
+                    cs_sqrt(p->new_landmark_chi2) * obs[k].range_m * p->obs_sigma_bearing_rad;
         fs->cand_r2_m2[k] = rk * rk;
     }
     fs->n_visible = cs_grid_query(&fs->grid, mean.x_m, mean.y_m,

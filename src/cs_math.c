@@ -50,20 +50,34 @@ static double cs_math_from_bits(uint64_t u) {
 }
 
 /* One NaN for every NaN result: x86 and aarch64 disagree on the sign of a generated NaN. */
-static double cs_math_nan(void) { return cs_math_from_bits(UINT64_C(0x7ff8000000000000)); }
+static double cs_math_nan(void) {
+    return cs_math_from_bits(UINT64_C(0x7ff8000000000000));
+}
 
-double cs_math_canonical_nan(void) { return cs_math_nan(); }
+double cs_math_canonical_nan(void) {
+    return cs_math_nan();
+}
 
-static int cs_math_is_finite(double x) { return (cs_math_bits(x) & CS_EXP_MASK) != CS_EXP_MASK; }
+static int cs_math_is_finite(double x) {
+    return (cs_math_bits(x) & CS_EXP_MASK) != CS_EXP_MASK;
+}
 
-static int cs_math_is_nan(double x) { return x != x; }
+static int cs_math_is_nan(double x) {
+    return x != x;
+}
 
-static double cs_math_abs(double x) { return cs_math_from_bits(cs_math_bits(x) & ~CS_SIGN_MASK); }
+static double cs_math_abs(double x) {
+    return cs_math_from_bits(cs_math_bits(x) & ~CS_SIGN_MASK);
+}
 
-static int cs_math_sign_bit(double x) { return (cs_math_bits(x) & CS_SIGN_MASK) != 0; }
+static int cs_math_sign_bit(double x) {
+    return (cs_math_bits(x) & CS_SIGN_MASK) != 0;
+}
 
 /* 2^k for -1022 <= k <= 1023, exactly. */
-static double cs_math_pow2(int k) { return cs_math_from_bits((uint64_t)(k + 1023) << 52); }
+static double cs_math_pow2(int k) {
+    return cs_math_from_bits((uint64_t)(k + 1023) << 52);
+}
 
 /* Nearest integer (ties to even) as a double, for |v| < 2^51: the add rounds at the units place. */
 static double cs_math_round_int(double v) {
@@ -142,14 +156,11 @@ static const double SQRT2 = 0x1.6a09e667f3bcdp+0;
  * double needs words up to index 36). */
 #define CS_TWO_OVER_PI_WORDS 40
 static const uint32_t TWO_OVER_PI[CS_TWO_OVER_PI_WORDS] = {
-    0xa2f9836eu, 0x4e441529u, 0xfc2757d1u, 0xf534ddc0u, 0xdb629599u,
-    0x3c439041u, 0xfe5163abu, 0xdebbc561u, 0xb7246e3au, 0x424dd2e0u,
-    0x06492eeau, 0x09d1921cu, 0xfe1deb1cu, 0xb129a73eu, 0xe88235f5u,
-    0x2ebb4484u, 0xe99c7026u, 0xb45f7e41u, 0x3991d639u, 0x835339f4u,
-    0x9c845f8bu, 0xbdf9283bu, 0x1ff897ffu, 0xde05980fu, 0xef2f118bu,
-    0x5a0a6d1fu, 0x6d367ecfu, 0x27cb09b7u, 0x4f463f66u, 0x9e5fea2du,
-    0x7527bac7u, 0xebe5f17bu, 0x3d0739f7u, 0x8a5292eau, 0x6bfb5fb1u,
-    0x1f8d5d08u, 0x56033046u, 0xfc7b6babu, 0xf0cfbc20u, 0x9af4361du,
+    0xa2f9836eu, 0x4e441529u, 0xfc2757d1u, 0xf534ddc0u, 0xdb629599u, 0x3c439041u, 0xfe5163abu, 0xdebbc561u,
+    0xb7246e3au, 0x424dd2e0u, 0x06492eeau, 0x09d1921cu, 0xfe1deb1cu, 0xb129a73eu, 0xe88235f5u, 0x2ebb4484u,
+    0xe99c7026u, 0xb45f7e41u, 0x3991d639u, 0x835339f4u, 0x9c845f8bu, 0xbdf9283bu, 0x1ff897ffu, 0xde05980fu,
+    0xef2f118bu, 0x5a0a6d1fu, 0x6d367ecfu, 0x27cb09b7u, 0x4f463f66u, 0x9e5fea2du, 0x7527bac7u, 0xebe5f17bu,
+    0x3d0739f7u, 0x8a5292eau, 0x6bfb5fb1u, 0x1f8d5d08u, 0x56033046u, 0xfc7b6babu, 0xf0cfbc20u, 0x9af4361du,
 };
 
 /* ---- argument reduction x = n pi/2 + r, |r| <= ~pi/4 --------------------------------------------- */
@@ -187,9 +198,9 @@ static int cs_math_rem_pio2_large(double ax, double *rh, double *rl) {
     uint64_t ix = cs_math_bits(ax);
     int e_bits = (int)(ix >> 52);
     uint64_t m = (ix & CS_MANT_MASK) | (UINT64_C(1) << 52);
-    int e = e_bits - 1075;                 /* ax = m * 2^e, e >= -32 here */
-    int k0 = (e >= 2) ? (e - 2) / 32 : 0;  /* first word whose bits matter mod 4 */
-    int frac_bits = 32 * (k0 + 7) - e;     /* binary point of the product, from bit 0 */
+    int e = e_bits - 1075;                /* ax = m * 2^e, e >= -32 here */
+    int k0 = (e >= 2) ? (e - 2) / 32 : 0; /* first word whose bits matter mod 4 */
+    int frac_bits = 32 * (k0 + 7) - e;    /* binary point of the product, from bit 0 */
     uint32_t mw[2] = {(uint32_t)(m & 0xffffffffu), (uint32_t)(m >> 32)};
     uint32_t ww[7];
     uint32_t p[9] = {0};
@@ -265,8 +276,7 @@ static double cs_math_poly_s(double z) {
            z * (-0x1.111111111111p-7 +
                 z * (0x1.a01a01a019928p-13 +
                      z * (-0x1.71de3a545ed6bp-19 +
-                          z * (0x1.ae64540fffd72p-26 +
-                               z * (-0x1.61217d0466669p-33 + z * 0x1.ab16b738b77fap-41)))));
+                          z * (0x1.ae64540fffd72p-26 + z * (-0x1.61217d0466669p-33 + z * 0x1.ab16b738b77fap-41)))));
 }
 
 /* cos r = 1 - r^2/2 + r^4 C(r^2). Minimax, 6 coefficients, z in [0, 0.617], rel. error 2^-54.0. */
@@ -274,8 +284,7 @@ static double cs_math_poly_c(double z) {
     return 0x1.5555555555555p-5 +
            z * (-0x1.6c16c16c16962p-10 +
                 z * (0x1.a01a019f4d977p-16 +
-                     z * (-0x1.27e4fa1693bd8p-22 +
-                          z * (0x1.1eeb67b39e5c8p-29 + z * -0x1.907cd5d9bd7d2p-37))));
+                     z * (-0x1.27e4fa1693bd8p-22 + z * (0x1.1eeb67b39e5c8p-29 + z * -0x1.907cd5d9bd7d2p-37))));
 }
 
 /* sin(rh + rl) = sh + sl with sh = rh: sin(rh) + rl cos(rh), cos(rh) ~ 1 - rh^2/2. */
@@ -412,8 +421,7 @@ static double cs_math_poly_a(double z) {
                                          z * (-0x1.e17131ed68dbdp-5 +
                                               z * (0x1.ab5e0ae0ec316p-5 +
                                                    z * (-0x1.701255ab338b3p-5 +
-                                                        z * (0x1.0f87a102a2648p-5 +
-                                                             z * -0x1.e4a235b9b63aep-7))))))))));
+                                                        z * (0x1.0f87a102a2648p-5 + z * -0x1.e4a235b9b63aep-7))))))))));
 }
 
 /*
@@ -555,7 +563,7 @@ double cs_atan2(double y, double x) {
     double ay = cs_math_abs(y);
     double ax = cs_math_abs(x);
     double r;
-    if (ay == 0.0) { /* NOLINT(bugprone-branch-clone): special cases of one value, each its own IEEE rule */
+    if (ay == 0.0) {             /* NOLINT(bugprone-branch-clone): special cases of one value, each its own IEEE rule */
         r = x_neg ? PI_HI : 0.0; /* atan2(+-0, +0 or x > 0) = +-0, atan2(+-0, -0 or x < 0) = +-pi */
     } else if (!cs_math_is_finite(ay)) {
         if (!cs_math_is_finite(ax)) {
@@ -588,8 +596,7 @@ static double cs_math_poly_p(double r) {
                                     r * (0x1.a01a0190604c5p-16 +
                                          r * (0x1.71de0246e2be8p-19 +
                                               r * (0x1.27e510dc629dep-22 +
-                                                   r * (0x1.af4dc1c2b0b4dp-26 +
-                                                        r * 0x1.1f19f5a697c8p-29)))))))));
+                                                   r * (0x1.af4dc1c2b0b4dp-26 + r * 0x1.1f19f5a697c8p-29)))))))));
 }
 
 double cs_exp(double x) {
@@ -638,8 +645,7 @@ static double cs_math_poly_q(double z) {
                 z * (0x1.2492492476b5cp-2 +
                      z * (0x1.c71c72017e746p-3 +
                           z * (0x1.745cf8f61afcep-3 +
-                               z * (0x1.3b1c38386f2d9p-3 +
-                                    z * (0x1.0fbe4dac856a8p-3 + z * 0x1.0c0665b09f2b8p-3))))));
+                               z * (0x1.3b1c38386f2d9p-3 + z * (0x1.0fbe4dac856a8p-3 + z * 0x1.0c0665b09f2b8p-3))))));
 }
 
 double cs_log(double x) {

@@ -82,8 +82,8 @@ void cs_motion_covariance(const cs_params_t *p, const cs_motion_t *m, double yaw
     double d = m->dist_m;
     double va = (p->noise_along_m2_per_m + p->noise_along_slip_m2_per_m_mps2 * m->accel_mps2) * d;
     double vc = p->noise_cross_m2_per_m * d;
-    double vy = p->noise_yaw_rad2_per_m * d + p->noise_yaw_rad2_per_s * m->dt_s + p->noise_yaw_rad2_per_rad * m->turn_rad +
-                m->yaw_var_rad2;
+    double vy = p->noise_yaw_rad2_per_m * d + p->noise_yaw_rad2_per_s * m->dt_s +
+                p->noise_yaw_rad2_per_rad * m->turn_rad + m->yaw_var_rad2;
     /* A heading error that builds up over the motion moves its end sideways: integrating a random
      * walk in heading over the distance d adds vy d^2 / 3 across track, correlated vy d / 2 with
      * the heading. (Kept positive definite: det = vc vy + vy^2 d^2 / 12.) */

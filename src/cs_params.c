@@ -5,11 +5,11 @@
 #include <string.h>
 
 #define P_D(sec, field, unit, def, lo, hi, doc) \
-    {#field, sec, unit, doc, CS_PARAM_DOUBLE, offsetof(cs_params_t, field), def, lo, hi}
+    { #field, sec, unit, doc, CS_PARAM_DOUBLE, offsetof(cs_params_t, field), def, lo, hi }
 #define P_U(sec, field, unit, def, lo, hi, doc) \
-    {#field, sec, unit, doc, CS_PARAM_U32, offsetof(cs_params_t, field), def, lo, hi}
+    { #field, sec, unit, doc, CS_PARAM_U32, offsetof(cs_params_t, field), def, lo, hi }
 #define P_I(sec, field, unit, def, lo, hi, doc) \
-    {#field, sec, unit, doc, CS_PARAM_I64, offsetof(cs_params_t, field), def, lo, hi}
+    { #field, sec, unit, doc, CS_PARAM_I64, offsetof(cs_params_t, field), def, lo, hi }
 
 static const cs_param_info_t k_table[] = {
     P_D("vehicle", wheelbase_m, "m", 1.530, 0.5, 5.0, "rear axle to front axle (ADS-DV: 1.530 m)"),
@@ -43,8 +43,7 @@ static const cs_param_info_t k_table[] = {
         "prior sigma of the rear-wheel yaw scale (effective track width, radii)"),
     P_D("calibration", wheel_diff_offset_sigma_radpm, "rad/m", 0.005, 0.0, 1.0,
         "prior sigma of the rear-wheel yaw per m/s of speed (left/right rolling-radius mismatch)"),
-    P_D("calibration", steer_offset_sigma_rad, "rad", 0.02, 0.0, 0.5,
-        "prior sigma of the steering sensor's offset"),
+    P_D("calibration", steer_offset_sigma_rad, "rad", 0.02, 0.0, 0.5, "prior sigma of the steering sensor's offset"),
     P_D("calibration", understeer_sigma_radpmps2, "rad/(m/s^2)", 0.005, 0.0, 1.0,
         "prior sigma of the understeer gradient (0.005: 2.8 deg/g)"),
     P_D("calibration", calib_heading_corr_s, "s", 1.0, 0.0, 100.0,
@@ -116,14 +115,15 @@ static const cs_param_info_t k_table[] = {
         "closure search window: this fraction of the driving between the two sightings ..."),
     P_D("backend", closure_min_window_m, "m", 3.0, 0.1, 1000.0, "... but at least this"),
     P_D("backend", closure_max_rot_rad, "rad", 0.1, 0.0, 0.5, "heading drift searched at a closure, either way"),
-    P_D("backend", closure_match_radius_m, "m", 0.8, 0.05, 10.0, "a local cone matches a stored one this close after the fit"),
-    P_D("backend", closure_max_rms_m, "m", 0.35, 0.01, 10.0, "the matched cones' RMS residual after the fit must be below this"),
+    P_D("backend", closure_match_radius_m, "m", 0.8, 0.05, 10.0,
+        "a local cone matches a stored one this close after the fit"),
+    P_D("backend", closure_max_rms_m, "m", 0.35, 0.01, 10.0,
+        "the matched cones' RMS residual after the fit must be below this"),
     P_D("backend", closure_ambiguity_ratio, "1", 0.7, 0.0, 1.0,
         "a closure is refused when a rival shift 1.5 m or more away explains this fraction of its matches"),
     P_D("backend", be_resolve_travel_m, "m", 200.0, 1.0, 100000.0,
         "after the closure the whole record is solved again every this much driving (each lap sharpens the map)"),
-    P_D("backend", be_odom_var_scale, "1", 1.0, 0.01, 1e4,
-        "between factors: the motion noise's variances times this"),
+    P_D("backend", be_odom_var_scale, "1", 1.0, 0.01, 1e4, "between factors: the motion noise's variances times this"),
     P_U("backend", be_max_iterations, "1", 10.0, 1.0, 1000.0,
         "Levenberg-Marquardt iterations per round of a solve (a round ends with re-association and merging)"),
     P_D("backend", be_work_per_frame, "1", 5e5, 1e4, 1e10,
@@ -138,7 +138,8 @@ static const cs_param_info_t k_table[] = {
     P_D("backend", be_speed_scale_sigma, "1", 0.02, 1e-6, 1.0, "prior sigma of the distance-scale residual"),
     P_D("backend", be_slip_sigma_pmps2, "1/(m/s^2)", 0.01, 1e-6, 1.0,
         "prior sigma of the wheel slip the back-end estimates (distance over-read per m/s^2 of acceleration)"),
-    P_D("backend", be_merge_radius_m, "m", 0.5, 0.0, 5.0, "after the solve, cones of one colour this close are one cone"),
+    P_D("backend", be_merge_radius_m, "m", 0.5, 0.0, 5.0,
+        "after the solve, cones of one colour this close are one cone"),
     P_U("backend", localise_after_closure, "1", 1.0, 0.0, 1.0,
         "1: the adopted map is fixed and the pose tracked against it; 0: mapping goes on after the closure"),
     P_D("backend", localise_clearance_m, "m", 2.0, 0.0, 50.0,
@@ -157,10 +158,12 @@ static const cs_param_info_t k_table[] = {
     P_D("reloc", reloc_rot_step_rad, "rad", 0.02, 0.002, 0.2, "rotation step of the pose vote"),
     P_D("reloc", reloc_work_per_frame, "1", 2e5, 1e3, 1e10,
         "work units the search may spend per frame (one unit: one pair test of the vote, about 5 ns)"),
-    P_D("reloc", reloc_match_radius_m, "m", 0.8, 0.05, 10.0, "a local cone matches a known one this close after the fit"),
+    P_D("reloc", reloc_match_radius_m, "m", 0.8, 0.05, 10.0,
+        "a local cone matches a known one this close after the fit"),
     P_U("reloc", reloc_min_matches, "1", 8.0, 3.0, 1000.0, "cones that must match one-to-one for a pose ..."),
     P_D("reloc", reloc_min_match_frac, "1", 0.6, 0.0, 1.0, "... and this fraction of the local map's cones"),
-    P_D("reloc", reloc_max_rms_m, "m", 0.2, 0.01, 10.0, "the matched cones' RMS residual after the fit must be below this"),
+    P_D("reloc", reloc_max_rms_m, "m", 0.2, 0.01, 10.0,
+        "the matched cones' RMS residual after the fit must be below this"),
     P_D("reloc", reloc_ambiguity_ratio, "1", 0.8, 0.0, 1.0,
         "a pose is refused when a rival 1.5 m or 0.2 rad away matches this fraction of its cones (a symmetric track)"),
     P_D("map", map_update_threshold_m, "m", 0.05, 0.0, 10.0, "movement after which a landmark is UPDATED"),
@@ -221,9 +224,7 @@ void cs_params_set(cs_params_t *params, const cs_param_info_t *info, double valu
         break;
     }
     case CS_PARAM_DOUBLE:
-    default:
-        memcpy(base, &value, sizeof value);
-        break;
+    default: memcpy(base, &value, sizeof value); break;
     }
 }
 

@@ -63,7 +63,8 @@ static bool ready(const cs_slam_t *slam) {
 
 static uint32_t slot_capacity(const cs_slam_t *slam) {
     /* Equal at the default capacities, not in general (cs_config.h). */
-    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS : (uint32_t)CS_MAX_LANDMARKS; /* NOLINT(bugprone-branch-clone) */
+    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS
+                                          : (uint32_t)CS_MAX_LANDMARKS; /* NOLINT(bugprone-branch-clone) */
 }
 
 static bool landmark_at(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out) {
@@ -142,8 +143,8 @@ cs_status_t cs_slam_add_odometry(cs_slam_t *slam, const cs_odom_sample_t *sample
         slam->counters.odom_rejected_input++;
         return CS_E_INPUT;
     }
-    if (slam->sync.count > 0 && sample->stamp_us <= slam->sync.ring[(slam->sync.head + slam->sync.count - 1) %
-                                                                     CS_ODOM_RING_LEN].stamp_us) {
+    if (slam->sync.count > 0 &&
+        sample->stamp_us <= slam->sync.ring[(slam->sync.head + slam->sync.count - 1) % CS_ODOM_RING_LEN].stamp_us) {
         slam->counters.odom_rejected_stale++;
         return CS_E_STALE;
     }

@@ -59,7 +59,14 @@
 static cs_slam_t g_slam;
 static uint32_t g_obs_lm_in[CS_BE_MAX_OBS]; /* each detection's cone as given, to report re-associations */
 
-typedef enum { REC_PARAM = 0, REC_START = 1, REC_KF = 2, REC_CONE = 3, REC_OBS = 4, REC_END = 5 } rec_rank_t;
+typedef enum {
+    REC_PARAM = 0,
+    REC_START = 1,
+    REC_KF = 2,
+    REC_CONE = 3,
+    REC_OBS = 4,
+    REC_END = 5
+} rec_rank_t;
 
 static unsigned long g_line;
 
@@ -343,18 +350,14 @@ static int parse(probe_t *pr) {
             }
             break;
         }
-        case REC_KF:
-            st = read_kf(tok, n);
-            break;
+        case REC_KF: st = read_kf(tok, n); break;
         case REC_CONE:
             if (g_slam.be.n_kf == 0) {
                 return fail("cone before any kf");
             }
             st = read_cone(tok, n);
             break;
-        case REC_OBS:
-            st = read_obs(pr, tok, n);
-            break;
+        case REC_OBS: st = read_obs(pr, tok, n); break;
         case REC_END:
             if (n != 1) {
                 return fail("end takes no fields");

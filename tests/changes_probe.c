@@ -38,8 +38,8 @@ typedef struct {
     uint32_t cap, every, calls;
     double threshold_m;
     uint64_t frames, drains, drains_incomplete, batches, largest_batch;
-    uint64_t kinds[3];           /* NEW, UPDATED, REMOVED */
-    uint64_t adoption_kinds[3];  /* the same, in the drains right after an adoption */
+    uint64_t kinds[3];          /* NEW, UPDATED, REMOVED */
+    uint64_t adoption_kinds[3]; /* the same, in the drains right after an adoption */
     uint64_t bad_new, bad_update, bad_remove;
     uint64_t checks, mismatches; /* consumer vs core after each complete drain */
     double max_dev_m;
@@ -199,7 +199,8 @@ int main(int argc, char **argv) {
     /* The end: everything still pending, however many calls it takes. */
     p->calls = CS_NODE_CHANGE_CALLS(p->cap);
     drain(p);
-    printf("{\"frames\": %llu, \"adoptions\": %u, \"mode_changes\": %u, \"mode\": \"%s\", \"cap\": %u, \"drains\": %llu, "
+    printf("{\"frames\": %llu, \"adoptions\": %u, \"mode_changes\": %u, \"mode\": \"%s\", \"cap\": %u, \"drains\": "
+           "%llu, "
            "\"drains_incomplete\": %llu, \"batches\": %llu, \"largest_batch\": %llu, \"new\": %llu, \"updated\": %llu, "
            "\"removed\": %llu, \"adoption_new\": %llu, \"adoption_updated\": %llu, \"adoption_removed\": %llu, "
            "\"bad_new\": %llu, \"bad_update\": %llu, \"bad_remove\": %llu, \"checks\": %llu, \"mismatches\": %llu, "

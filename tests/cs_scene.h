@@ -15,7 +15,7 @@
 typedef struct {
     double centre_radius_m;
     double width_m;
-    double spacing_m;      /* along each boundary */
+    double spacing_m; /* along each boundary */
     double speed_mps;
     double laps;
     double odom_hz;
@@ -61,7 +61,7 @@ typedef struct {
     uint32_t matched;
     uint32_t missing;
     uint32_t duplicates;
-    uint32_t spurious;    /* estimates within no cone's tol */
+    uint32_t spurious; /* estimates within no cone's tol */
     double max_err_m;
     double rms_err_m;
 } cs_scene_map_check_t;

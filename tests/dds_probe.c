@@ -179,14 +179,22 @@ int main(int argc, char **argv) {
             return 2;
         }
         i++;
-        if (strcmp(a, "--domain") == 0) num = &domain;
-        else if (strcmp(a, "--samples") == 0) num = &samples;
-        else if (strcmp(a, "--cap") == 0) num = &cap;
-        else if (strcmp(a, "--timeout-s") == 0) num = &timeout_s;
-        else if (strcmp(a, "--max-age-us") == 0) num = &max_age_us;
-        else if (strcmp(a, "--max-future-us") == 0) num = &max_future_us;
-        else if (strcmp(a, "--wait") == 0) wait_kind = v;
-        else if (strcmp(a, "--frame-id") == 0) frame_id = v;
+        if (strcmp(a, "--domain") == 0)
+            num = &domain;
+        else if (strcmp(a, "--samples") == 0)
+            num = &samples;
+        else if (strcmp(a, "--cap") == 0)
+            num = &cap;
+        else if (strcmp(a, "--timeout-s") == 0)
+            num = &timeout_s;
+        else if (strcmp(a, "--max-age-us") == 0)
+            num = &max_age_us;
+        else if (strcmp(a, "--max-future-us") == 0)
+            num = &max_future_us;
+        else if (strcmp(a, "--wait") == 0)
+            wait_kind = v;
+        else if (strcmp(a, "--frame-id") == 0)
+            frame_id = v;
         else {
             fprintf(stderr, "dds_probe: unknown argument '%s'\n", a);
             return 2;

@@ -179,13 +179,20 @@ int main(int argc, char **argv) {
         if (strcmp(a, "--no-yaw-rate") == 0) {
             use_yaw = false;
             continue;
-        } else if (strcmp(a, "--timeout-ms") == 0) dst = &timeout_ms;
-        else if (strcmp(a, "--health-ms") == 0) dst = &health_ms;
-        else if (strcmp(a, "--silence-ms") == 0) dst = &silence_ms;
-        else if (strcmp(a, "--rcvbuf") == 0) dst = &rcvbuf;
-        else if (strcmp(a, "--hold-ms") == 0) dst = &hold_ms;
-        else if (strcmp(a, "--err-mask") == 0) dst = &err_mask;
-        else return usage();
+        } else if (strcmp(a, "--timeout-ms") == 0)
+            dst = &timeout_ms;
+        else if (strcmp(a, "--health-ms") == 0)
+            dst = &health_ms;
+        else if (strcmp(a, "--silence-ms") == 0)
+            dst = &silence_ms;
+        else if (strcmp(a, "--rcvbuf") == 0)
+            dst = &rcvbuf;
+        else if (strcmp(a, "--hold-ms") == 0)
+            dst = &hold_ms;
+        else if (strcmp(a, "--err-mask") == 0)
+            dst = &err_mask;
+        else
+            return usage();
         if (dst == &err_mask) {
             char *end;
             errno = 0;
@@ -219,7 +226,8 @@ int main(int argc, char **argv) {
     json_str(ifname);
     printf(",\"fd\":%d,\"ifindex\":%d,\"fault\":%u,\"ids\":[", cs_socketcan_fd(&g_can), g_can.ifindex,
            (unsigned)g_can.fault);
-    for (uint32_t i = 0; i < n_ids; i++) printf("%s%u", i ? "," : "", (unsigned)ids[i]);
+    for (uint32_t i = 0; i < n_ids; i++)
+        printf("%s%u", i ? "," : "", (unsigned)ids[i]);
     printf("]}\n");
     fflush(stdout);
 
@@ -264,15 +272,15 @@ int main(int argc, char **argv) {
                 bool have = !rx.is_error && cs_can_odom_frame(&g_odom, rx.id, rx.data, rx.len, rx.stamp_us, &smp);
                 printf("{\"event\":\"frame\",\"stamp_us\":%lld,\"id\":%u,\"len\":%u,\"error_frame\":%s,\"data\":\"",
                        (long long)rx.stamp_us, (unsigned)rx.id, (unsigned)rx.len, rx.is_error ? "true" : "false");
-                for (unsigned i = 0; i < rx.len; i++) printf("%02x", rx.data[i]);
-                printf("\",\"result\":\"%s\",\"sample\":", rx.is_error ? "error_frame"
-                                                                       : verdict(&before, &g_odom.counters, have));
+                for (unsigned i = 0; i < rx.len; i++)
+                    printf("%02x", rx.data[i]);
+                printf("\",\"result\":\"%s\",\"sample\":",
+                       rx.is_error ? "error_frame" : verdict(&before, &g_odom.counters, have));
                 if (have) {
                     printf("{\"stamp_us\":%lld,\"fl_radps\":%.17g,\"fr_radps\":%.17g,\"rl_radps\":%.17g,"
                            "\"rr_radps\":%.17g,\"steer_rad\":%.17g,\"has_yaw_rate\":%s,\"yaw_rate_radps\":%.17g}",
                            (long long)smp.stamp_us, smp.wheel_fl_radps, smp.wheel_fr_radps, smp.wheel_rl_radps,
-                           smp.wheel_rr_radps, smp.steer_rad, smp.has_yaw_rate ? "true" : "false",
-                           smp.yaw_rate_radps);
+                           smp.wheel_rr_radps, smp.steer_rad, smp.has_yaw_rate ? "true" : "false", smp.yaw_rate_radps);
                 } else {
                     printf("null");
                 }

@@ -67,7 +67,9 @@ static void grid_matches_brute_force(void) {
     cs_grid_init(&g, 2.0);
     cs_rng_t rng;
     cs_rng_seed(&rng, 42);
-    enum { N = 1000 };
+    enum {
+        N = 1000
+    };
     static double x[N], y[N];
     for (uint32_t i = 0; i < N; i++) {
         x[i] = cs_rng_uniform(&rng) * 400.0 - 200.0;
@@ -155,9 +157,9 @@ static void visibility(void) {
     cs_params_default(&p);
     cs_pose_t pose = {0.0, 0.0, 0.0};
     CS_CHECK(cs_lm_visible(&p, &pose, 5.0, 0.0));
-    CS_CHECK(!cs_lm_visible(&p, &pose, -5.0, 0.0)); /* behind */
+    CS_CHECK(!cs_lm_visible(&p, &pose, -5.0, 0.0));                     /* behind */
     CS_CHECK(!cs_lm_visible(&p, &pose, p.obs_max_range_m * 0.95, 0.0)); /* outside the margin */
-    CS_CHECK(!cs_lm_visible(&p, &pose, 0.1, 0.0)); /* too close to be measured */
+    CS_CHECK(!cs_lm_visible(&p, &pose, 0.1, 0.0));                      /* too close to be measured */
 }
 
 static void lifecycle(void) {
@@ -246,5 +248,5 @@ static void search_radius(void) {
 }
 
 CS_TEST_MAIN(CS_CASE(colour_rules), CS_CASE(gating_and_one_to_one), CS_CASE(mahalanobis),
-             CS_CASE(grid_matches_brute_force), CS_CASE(landmark_converges), CS_CASE(visibility),
-             CS_CASE(lifecycle), CS_CASE(ambiguity_and_found_range), CS_CASE(search_radius))
+             CS_CASE(grid_matches_brute_force), CS_CASE(landmark_converges), CS_CASE(visibility), CS_CASE(lifecycle),
+             CS_CASE(ambiguity_and_found_range), CS_CASE(search_radius))

@@ -36,8 +36,13 @@ static void factor_jacobians_match_numerical(void) {
             cs_pose_t a = xi, b = xj;
             double ca[CS_BE_CAL_N], ep[3], em[3], t1[3][3], t2[3][3], t3[3][CS_BE_CAL_N];
             memcpy(ca, cal, sizeof ca);
-            double *v = c < 3 ? (c == 0 ? &a.x_m : c == 1 ? &a.y_m : &a.yaw_rad)
-                              : c < 6 ? (c == 3 ? &b.x_m : c == 4 ? &b.y_m : &b.yaw_rad) : &ca[c - 6];
+            double *v = c < 3   ? (c == 0   ? &a.x_m
+                                   : c == 1 ? &a.y_m
+                                            : &a.yaw_rad)
+                        : c < 6 ? (c == 3   ? &b.x_m
+                                   : c == 4 ? &b.y_m
+                                            : &b.yaw_rad)
+                                : &ca[c - 6];
             double v0 = *v;
             *v = v0 + h;
             cs_be_between(&a, &b, &z, dke, ca, ep, t1, t2, t3);
@@ -347,7 +352,8 @@ static void stand(double seconds_s) {
     for (uint32_t k = 0; k < g_ring.n_cones && n < CS_MAX_CONES_PER_FRAME; k++) {
         double dx = g_ring.x_m[k] - at.x_m, dy = g_ring.y_m[k] - at.y_m, c = cos(at.yaw_rad), s = sin(at.yaw_rad);
         double vx = c * dx + s * dy, vy = -s * dx + c * dy;
-        if (hypot(vx, vy) < g_ring.cfg.max_range_m && hypot(vx, vy) > 1.0 && fabs(atan2(vy, vx)) < 0.5 * g_ring.cfg.fov_rad) {
+        if (hypot(vx, vy) < g_ring.cfg.max_range_m && hypot(vx, vy) > 1.0 &&
+            fabs(atan2(vy, vx)) < 0.5 * g_ring.cfg.fov_rad) {
             cones[n++] = (cs_cone_obs_t){vx, vy, g_ring.tag[k]};
         }
     }

@@ -13,10 +13,10 @@
 /* The synthetic car's true errors (what the calibration must find). */
 typedef struct {
     double gyro_bias_radps;
-    double diff_scale;          /* rear-wheel yaw = r (1 + s) + v o */
+    double diff_scale; /* rear-wheel yaw = r (1 + s) + v o */
     double diff_offset_radpm;
-    double steer_offset_rad;    /* measured = true + this */
-    double understeer;          /* r = v tan(delta) / (L + k v^2) */
+    double steer_offset_rad; /* measured = true + this */
+    double understeer;       /* r = v tan(delta) / (L + k v^2) */
 } truth_t;
 
 static const truth_t k_truth = {0.0035, -0.012, 0.0015, 0.006, 0.003};

@@ -49,6 +49,8 @@ const char *cs_test_case_name = NULL;
  * blue (1, -2, 0) and (1.25, -1.875, 0.5), yellow (3.5, 4.25, 0), no orange, big orange (-0.125, 7, 0),
  * unknown (99.5, -0.0625, 0); covariances in the sample, not read by the decoder. rosbags 0.11.9,
  * Typestore.serialize_cdr(little_endian=True / False). */
+/* Byte tables, 16 to a row as rosbags printed them: */
+/* clang-format off */
 static const uint8_t k_rosbags_le[340] = {
     0x00, 0x01, 0x00, 0x00, 0x10, 0x28, 0x7b, 0x65, 0x15, 0xcd, 0x5b, 0x07, 0x0f, 0x00, 0x00, 0x00,
     0x62, 0x61, 0x73, 0x65, 0x5f, 0x66, 0x6f, 0x6f, 0x74, 0x70, 0x72, 0x69, 0x6e, 0x74, 0x00, 0x00,
@@ -97,15 +99,18 @@ static const uint8_t k_rosbags_be[340] = {
     0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x3f, 0xf0, 0x00, 0x00,
     0x00, 0x00, 0x00, 0x00,
 };
+/* clang-format on */
 
 typedef struct {
     double x, y;
     cs_tag_t tag;
 } want_cone_t;
 
-static const want_cone_t k_rosbags_cones[5] = {{1.0, -2.0, CS_TAG_BLUE}, {1.25, -1.875, CS_TAG_BLUE},
-                                                {3.5, 4.25, CS_TAG_YELLOW}, {-0.125, 7.0, CS_TAG_BIG_ORANGE},
-                                                {99.5, -0.0625, CS_TAG_UNKNOWN}};
+static const want_cone_t k_rosbags_cones[5] = {{1.0, -2.0, CS_TAG_BLUE},
+                                               {1.25, -1.875, CS_TAG_BLUE},
+                                               {3.5, 4.25, CS_TAG_YELLOW},
+                                               {-0.125, 7.0, CS_TAG_BIG_ORANGE},
+                                               {99.5, -0.0625, CS_TAG_UNKNOWN}};
 
 static cs_cone_obs_t g_buf[CS_DDS_MAX_CONES_IN];
 
@@ -148,19 +153,23 @@ static const cs_landmark_t k_landmarks[6] = {
     {12, CS_TAG_ORANGE, 2.5, -3.75, 1.1, 0.0, 1.2, 10, true},
 };
 static const cs_change_kind_t k_kinds[3] = {CS_CHANGE_NEW, CS_CHANGE_UPDATED, CS_CHANGE_REMOVED};
-static const cs_pose_estimate_t k_pose = {STAMP_US, {1.5, -2.25, 0.75},
+static const cs_pose_estimate_t k_pose = {STAMP_US,
+                                          {1.5, -2.25, 0.75},
                                           {{0.04, 0.001, 0.002}, {0.0011, 0.05, 0.003}, {0.002, 0.003, 0.01}}};
 static const cs_dds_twist_t k_twist = {3.5, 0.2, 0.01, 0.0004};
 
 /* The Status fields by width, each filled with a distinct value (64-bit ones above 2^32), so a swapped or
  * narrowed field shows on the other side. */
-#define STATUS_U32(X) X(lap) X(cones_in_map) X(latency_median_us) X(latency_p99_us) X(latency_max_us) \
-    X(loop_max_cycle_us) X(faults) X(closures_accepted) X(closures_rejected) X(closure_matches) X(adoptions)
-#define STATUS_U64(X) X(latency_count) X(loop_slips) X(can_frames) X(can_odom_samples) X(can_ignored_id) \
-    X(can_rejected_length) X(can_rejected_range) X(can_rejected_unpack) X(odom_rejected) X(cones_samples) \
-    X(cones_frames_accepted) X(cones_rejected_malformed) X(cones_rejected_nonfinite) X(cones_rejected_range) \
-    X(cones_rejected_capacity) X(cones_rejected_frame_id) X(cones_rejected_too_old) X(cones_rejected_future) \
-    X(cones_rejected_core)
+#define STATUS_U32(X) \
+    X(lap) \
+    X(cones_in_map) X(latency_median_us) X(latency_p99_us) X(latency_max_us) X(loop_max_cycle_us) X(faults) \
+        X(closures_accepted) X(closures_rejected) X(closure_matches) X(adoptions)
+#define STATUS_U64(X) \
+    X(latency_count) \
+    X(loop_slips) X(can_frames) X(can_odom_samples) X(can_ignored_id) X(can_rejected_length) X(can_rejected_range) \
+        X(can_rejected_unpack) X(odom_rejected) X(cones_samples) X(cones_frames_accepted) X(cones_rejected_malformed) \
+            X(cones_rejected_nonfinite) X(cones_rejected_range) X(cones_rejected_capacity) X(cones_rejected_frame_id) \
+                X(cones_rejected_too_old) X(cones_rejected_future) X(cones_rejected_core)
 #define STATUS_I64(X) X(closure_stamp_us) X(adopted_stamp_us)
 #define STATUS_F64(X) X(effective_particles) X(closure_shift_m) X(closure_rot_rad) X(closure_rms_m)
 
@@ -220,7 +229,8 @@ static uint8_t *take_cdr(dds_entity_t rd, size_t *len) {
             }
             ddsi_serdata_unref(sd);
             uint32_t s_le = b ? (uint32_t)b[4] | (uint32_t)b[5] << 8 | (uint32_t)b[6] << 16 | (uint32_t)b[7] << 24 : 0;
-            uint32_t n_le = b ? (uint32_t)b[8] | (uint32_t)b[9] << 8 | (uint32_t)b[10] << 16 | (uint32_t)b[11] << 24 : 0;
+            uint32_t n_le = b ? (uint32_t)b[8] | (uint32_t)b[9] << 8 | (uint32_t)b[10] << 16 | (uint32_t)b[11] << 24
+                              : 0;
             if (b != NULL && s_le == (uint32_t)sec && n_le == nsec) {
                 *len = size;
                 return b;

@@ -346,7 +346,8 @@ static void key_in_wrong_section(void) {
 }
 
 static void bad_numbers_name_key_and_value(void) {
-    CS_CHECK(fails_exactly("[vehicle]\nwheelbase_m = 1.5x\n", "<string>:2: vehicle.wheelbase_m = '1.5x' is not a number"));
+    CS_CHECK(
+        fails_exactly("[vehicle]\nwheelbase_m = 1.5x\n", "<string>:2: vehicle.wheelbase_m = '1.5x' is not a number"));
     CS_CHECK(fails_exactly("[vehicle]\nwheelbase_m =\n",
                            "<string>:2: vehicle.wheelbase_m has no value (remove the line to keep the default)"));
     CS_CHECK(fails_exactly("[vehicle]\nwheelbase_m = nan\n",
@@ -371,15 +372,16 @@ static void out_of_range_names_value_and_range(void) {
                            "<string>:2: vehicle.wheelbase_m = 0.4999 is out of range [0.5, 5] m"));
     CS_CHECK(fails_exactly("[motion]\nsteer_sigma_rad = 0\n",
                            "<string>:2: motion.steer_sigma_rad = 0 is out of range [1e-5, 0.5] rad"));
-    CS_CHECK(fails_exactly("[fastslam]\nn_particles = 0\n", "<string>:2: fastslam.n_particles = 0 is out of range [1, 512]"));
+    CS_CHECK(fails_exactly("[fastslam]\nn_particles = 0\n",
+                           "<string>:2: fastslam.n_particles = 0 is out of range [1, 512]"));
     CS_CHECK(fails_with("[fastslam]\nn_particles = 513\n", "n_particles = 513 is out of range [1, 512]", NULL));
     CS_CHECK(fails_with("[fastslam]\nn_particles = -1\n", "n_particles = -1 is out of range [1, 512]", NULL));
     CS_CHECK(fails_with("[fastslam]\nn_particles = 99999999999999999999999\n",
                         "n_particles = 99999999999999999999999 is out of range [1, 512]", NULL));
     CS_CHECK(fails_exactly("[sync]\nsync_max_extrapolation_us = 2000001\n",
                            "<string>:2: sync.sync_max_extrapolation_us = 2000001 is out of range [0, 2000000] us"));
-    CS_CHECK(fails_with("[perception]\nobs_fov_rad = 7\n", "perception.obs_fov_rad = 7 is out of range [0.1, 6.2832] rad",
-                        NULL));
+    CS_CHECK(fails_with("[perception]\nobs_fov_rad = 7\n",
+                        "perception.obs_fov_rad = 7 is out of range [0.1, 6.2832] rad", NULL));
 }
 
 static void duplicate_key_is_an_error(void) {
@@ -387,7 +389,8 @@ static void duplicate_key_is_an_error(void) {
                            "<string>:3: duplicate key vehicle.wheelbase_m (first set on line 2)"));
     CS_CHECK(fails_exactly("[vehicle]\nwheelbase_m = 1.5\n[motion]\n[vehicle]\nwheelbase_m = 1.5\n",
                            "<string>:5: duplicate key vehicle.wheelbase_m (first set on line 2)"));
-    CS_CHECK(fails_exactly("[node]\nseed = 1\nseed = 1\n", "<string>:3: duplicate key node.seed (first set on line 2)"));
+    CS_CHECK(
+        fails_exactly("[node]\nseed = 1\nseed = 1\n", "<string>:3: duplicate key node.seed (first set on line 2)"));
 }
 
 static void integers_must_be_integral(void) {
@@ -405,8 +408,9 @@ static void integers_must_be_integral(void) {
 }
 
 static void cross_field_rules_after_parsing(void) {
-    CS_CHECK(fails_exactly("[association]\nnew_landmark_chi2 = 5\n",
-                           "<string>: association.new_landmark_chi2 = 5 must be >= association.assoc_gate_chi2 = 9.21"));
+    CS_CHECK(
+        fails_exactly("[association]\nnew_landmark_chi2 = 5\n",
+                      "<string>: association.new_landmark_chi2 = 5 must be >= association.assoc_gate_chi2 = 9.21"));
     CS_CHECK(fails_with("[perception]\nobs_min_range_m = 5\nobs_max_range_m = 4\n",
                         "<string>: perception.obs_max_range_m = 4 must be > perception.obs_min_range_m = 5", NULL));
     /* the order of the keys in the file does not matter: the rule is checked once all are in */
@@ -423,7 +427,8 @@ static void algorithm_names(void) {
     CS_CHECK_EQ_INT(cfg.algorithm, CS_ALGO_FASTSLAM2);
     CS_CHECK_EQ_INT(load("[vehicle]\n", &cfg), CS_OK);
     CS_CHECK_EQ_INT(cfg.algorithm, CS_ALGO_FASTSLAM2);
-    CS_CHECK(fails_exactly("[node]\nalgorithm = EKF\n", "<string>:2: node.algorithm = 'EKF' is not one of: fastslam2, ekf"));
+    CS_CHECK(
+        fails_exactly("[node]\nalgorithm = EKF\n", "<string>:2: node.algorithm = 'EKF' is not one of: fastslam2, ekf"));
     CS_CHECK(fails_with("[node]\nalgorithm = fastslam\n", "'fastslam' is not one of: fastslam2, ekf", NULL));
     CS_CHECK(fails_with("[node]\nalgorithm = \n", "node.algorithm has no value", NULL));
 }
@@ -549,7 +554,7 @@ typedef struct {
 static const cs_node_choice_t k_modes[] = {{"off", 0}, {"on", 7}, {NULL, 0}};
 
 #define ROW(field, type, unit, def, lo, hi, ch) \
-    {#field, "t", unit, "doc", type, offsetof(types_t, field), sizeof(((types_t *)0)->field), def, lo, hi, ch}
+    { #field, "t", unit, "doc", type, offsetof(types_t, field), sizeof(((types_t *)0)->field), def, lo, hi, ch }
 static const cs_node_key_info_t k_rows[] = {
     ROW(iface, CS_NODE_KEY_STRING, "", "can0", NULL, NULL, NULL),
     ROW(enabled, CS_NODE_KEY_BOOL, "", "true", NULL, NULL, NULL),
@@ -600,8 +605,9 @@ static void node_key_types(void) {
     CS_CHECK_EQ_INT(cs_node_key_parse(&k_rows[2], "100000", &t, g_err, sizeof g_err), CS_OK);
     CS_CHECK_EQ_INT(t.period_us, 100000);
     CS_CHECK(row_fails_with(2, "99", "t.period_us = 99 is out of range [100, 100000] us"));
-    CS_CHECK(row_fails_with(2, "1.5", "t.period_us = '1.5' is not an integer (write digits only: no fraction, no "
-                                      "exponent)"));
+    CS_CHECK(row_fails_with(2, "1.5",
+                            "t.period_us = '1.5' is not an integer (write digits only: no fraction, no "
+                            "exponent)"));
 
     CS_CHECK_EQ_INT(cs_node_key_parse(&k_rows[3], "-9223372036854775808", &t, g_err, sizeof g_err), CS_OK);
     CS_CHECK(t.offset_us == INT64_MIN);
@@ -691,7 +697,8 @@ static void survives_mutated_input(void) {
             well_formed &= cs_params_check(&cfg.slam, NULL, NULL, 0) == CS_OK;
         } else {
             failed++;
-            well_formed &= st == CS_E_PARAM && memchr(err, '\0', sizeof err) != NULL && strncmp(err, "<string>", 8) == 0;
+            well_formed &= st == CS_E_PARAM && memchr(err, '\0', sizeof err) != NULL &&
+                           strncmp(err, "<string>", 8) == 0;
         }
     }
     CS_CHECK(well_formed);

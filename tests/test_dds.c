@@ -20,7 +20,7 @@
 
 typedef struct {
     uint8_t b[8192];
-    size_t n;        /* bytes written, header included */
+    size_t n; /* bytes written, header included */
     bool le;
     bool xcdr2;
 } cdr_t;
@@ -392,7 +392,7 @@ static void cyclone_round_trip(void) {
     static eufs_msgs_msg_dds__ConeWithCovariance_ many[CS_DDS_MAX_CONES_IN + 50];
     m.header.frame_id = "base_footprint";
     m.blue_cones = (dds_sequence_eufs_msgs_msg_dds__ConeWithCovariance_){CS_DDS_MAX_CONES_IN + 50,
-                                                                        CS_DDS_MAX_CONES_IN + 50, many, false};
+                                                                         CS_DDS_MAX_CONES_IN + 50, many, false};
     CS_CHECK_EQ_INT(dds_write(w, &m), DDS_RETCODE_OK);
     cs_dds_reject_t want[3] = {CS_DDS_REJECT_CAPACITY, CS_DDS_REJECT_FRAME_ID, CS_DDS_REJECT_CAPACITY};
     for (int i = 0; i < 3; i++) {
@@ -443,14 +443,17 @@ static void cyclone_round_trip(void) {
         CS_CHECK_EQ_INT(mm->big_orange_cones._length, 1);
         CS_CHECK_EQ_INT(mm->unknown_color_cones._length, 0);
         CS_CHECK(mm->blue_cones._buffer[1].point.x == 7.0);
-        CS_CHECK(mm->yellow_cones._buffer[0].covariance[1] == 0.01 && mm->yellow_cones._buffer[0].covariance[2] == 0.01);
+        CS_CHECK(mm->yellow_cones._buffer[0].covariance[1] == 0.01 &&
+                 mm->yellow_cones._buffer[0].covariance[2] == 0.01);
         CS_CHECK(mm->big_orange_cones._buffer[0].covariance[3] == 0.6);
         dds_return_loan(r_map, &s, 1);
     } else {
         CS_CHECK(false);
     }
 
-    cs_pose_estimate_t e = {1702570000250000, {1.0, 2.0, 1.0}, {{0.1, 0.01, 0.02}, {0.01, 0.2, 0.03}, {0.02, 0.03, 0.3}}};
+    cs_pose_estimate_t e = {1702570000250000,
+                            {1.0, 2.0, 1.0},
+                            {{0.1, 0.01, 0.02}, {0.01, 0.2, 0.03}, {0.02, 0.03, 0.3}}};
     CS_CHECK_EQ_INT(cs_dds_publish_pose(&g_dds, &e, NULL), CS_OK);
     if (take_loan(r_pose, &s, &si)) {
         const nav_msgs_msg_dds__Odometry_ *o = s;

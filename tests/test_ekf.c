@@ -167,8 +167,8 @@ static void forced_numeric_failure_is_counted(void) {
     e->P[at + CS_EKF_DIM + 1] = -1e3;
     drive(3.01, 4.0);
     uint64_t after = cs_slam_counters(&g_slam)->numeric_failures;
-    printf("  numeric failures after the corruption: %llu; the corrupted variance is %g\n",
-           (unsigned long long)after, e->P[at]);
+    printf("  numeric failures after the corruption: %llu; the corrupted variance is %g\n", (unsigned long long)after,
+           e->P[at]);
     CS_CHECK(after > before);
     CS_CHECK(e->P[at] == -1e3); /* reported, not clamped to a floor */
     cs_pose_estimate_t est;
@@ -330,8 +330,8 @@ static void adopt_keeps_and_renews_ids(void) {
     for (uint32_t i = 0; i < n1; i++) {
         fresh += !has_id(g_before, n0, after[i].id);
     }
-    CS_CHECK_EQ_INT(kept, n0 - 3);  /* all but the stale, the out-of-range and the dropped one */
-    CS_CHECK_EQ_INT(fresh, 3);      /* the stale, the out-of-range and the duplicate */
+    CS_CHECK_EQ_INT(kept, n0 - 3); /* all but the stale, the out-of-range and the dropped one */
+    CS_CHECK_EQ_INT(fresh, 3);     /* the stale, the out-of-range and the duplicate */
     CS_CHECK(!has_id(after, n1, g_before[n0 - 1].id));
     CS_CHECK(!has_id(after, n1, g_before[1].id) && !has_id(after, n1, g_before[2].id));
     CS_CHECK(has_id(after, n1, g_before[3].id));
@@ -430,7 +430,7 @@ static void adopt_then_keep_mapping(void) {
     printf("  after adoption without fix: joint %u frozen %u; %u of %u refined; map rms %.3f m, duplicates %u\n",
            g_slam.u.ekf.n_lm, g_slam.u.ekf.n_frozen, refined, n, mc.rms_err_m, mc.duplicates);
     CS_CHECK_EQ_INT(g_slam.u.ekf.n_lm, g_scene.n_cones); /* seen again, they re-entered the joint state ... */
-    CS_CHECK(refined >= g_scene.n_cones - 2);             /* ... and were refined there */
+    CS_CHECK(refined >= g_scene.n_cones - 2);            /* ... and were refined there */
     CS_CHECK_EQ_INT(n, g_scene.n_cones);
     CS_CHECK_EQ_INT(mc.duplicates, 0);
     CS_CHECK_EQ_INT(mc.missing, 0);

@@ -96,8 +96,7 @@ static void stat_add(stat_t *st, double err, double x, double y) {
 }
 
 static void stat_print(const stat_t *st) {
-    printf("  %-26s max %.3f ulp over %ld points (worst at %.17g", st->name, st->max_ulp, st->n,
-           st->at_x);
+    printf("  %-26s max %.3f ulp over %ld points (worst at %.17g", st->name, st->max_ulp, st->n, st->at_x);
     if (st->at_y != 0.0) {
         printf(", %.17g", st->at_y);
     }
@@ -132,9 +131,11 @@ static void test_trig_accuracy(void) {
     rng_t r = {1};
     stat_t a[3] = {{"sin [-10,10]", 0, 0, 0, 0}, {"cos [-10,10]", 0, 0, 0, 0}, {"tan [-10,10]", 0, 0, 0, 0}};
     stat_t b[3] = {{"sin [-1e4,1e4]", 0, 0, 0, 0}, {"cos [-1e4,1e4]", 0, 0, 0, 0}, {"tan [-1e4,1e4]", 0, 0, 0, 0}};
-    stat_t c[3] = {{"sin near k*pi/2, k<=2^19", 0, 0, 0, 0}, {"cos near k*pi/2, k<=2^19", 0, 0, 0, 0},
+    stat_t c[3] = {{"sin near k*pi/2, k<=2^19", 0, 0, 0, 0},
+                   {"cos near k*pi/2, k<=2^19", 0, 0, 0, 0},
                    {"tan near k*pi/2, k<=2^19", 0, 0, 0, 0}};
-    stat_t d[3] = {{"sin 2^17..2^1023", 0, 0, 0, 0}, {"cos 2^17..2^1023", 0, 0, 0, 0},
+    stat_t d[3] = {{"sin 2^17..2^1023", 0, 0, 0, 0},
+                   {"cos 2^17..2^1023", 0, 0, 0, 0},
                    {"tan 2^17..2^1023", 0, 0, 0, 0}};
     stat_t e[1] = {{"tan steering [-1.5,1.5]", 0, 0, 0, 0}};
     for (int i = 0; i < 60000; i++) {
@@ -166,7 +167,8 @@ static void test_trig_accuracy(void) {
 
 static void test_atan2_accuracy(void) {
     rng_t r = {2};
-    stat_t st[3] = {{"atan2 |y|,|x| in 1e-300..1e300", 0, 0, 0, 0}, {"atan2 unit-scale", 0, 0, 0, 0},
+    stat_t st[3] = {{"atan2 |y|,|x| in 1e-300..1e300", 0, 0, 0, 0},
+                    {"atan2 unit-scale", 0, 0, 0, 0},
                     {"atan2 subnormal/huge mix", 0, 0, 0, 0}};
     for (int i = 0; i < 40000; i++) {
         double y = rng_logmag(&r, -996, 996);
@@ -192,7 +194,8 @@ static void test_atan2_accuracy(void) {
 
 static void test_atan2_fast_accuracy(void) {
     rng_t r = {12};
-    stat_t st[3] = {{"atan2_fast |y|,|x| 1e-300..1e300", 0, 0, 0, 0}, {"atan2_fast unit-scale", 0, 0, 0, 0},
+    stat_t st[3] = {{"atan2_fast |y|,|x| 1e-300..1e300", 0, 0, 0, 0},
+                    {"atan2_fast unit-scale", 0, 0, 0, 0},
                     {"atan2_fast near the folds", 0, 0, 0, 0}};
     for (int i = 0; i < 40000; i++) {
         double y = rng_logmag(&r, -996, 996);
@@ -229,8 +232,10 @@ static void test_atan2_fast_accuracy(void) {
 
 static void test_exp_log_accuracy(void) {
     rng_t r = {3};
-    stat_t st[5] = {{"exp [-745,709]", 0, 0, 0, 0}, {"exp [-1,1]", 0, 0, 0, 0},
-                    {"log all positive doubles", 0, 0, 0, 0}, {"log [0.5,2]", 0, 0, 0, 0},
+    stat_t st[5] = {{"exp [-745,709]", 0, 0, 0, 0},
+                    {"exp [-1,1]", 0, 0, 0, 0},
+                    {"log all positive doubles", 0, 0, 0, 0},
+                    {"log [0.5,2]", 0, 0, 0, 0},
                     {"log subnormals", 0, 0, 0, 0}};
     for (int i = 0; i < 40000; i++) {
         double x = rng_uniform(&r, -745.0, 709.0);
@@ -274,8 +279,7 @@ static void test_wrap_accuracy(void) {
             worst = a;
         }
     }
-    printf("  %-26s max %.3g rad (0.5 ulp of pi is 2.2e-16; worst at %.17g)\n", "wrap_pi |a|<=1e6",
-           max_err_rad, worst);
+    printf("  %-26s max %.3g rad (0.5 ulp of pi is 2.2e-16; worst at %.17g)\n", "wrap_pi |a|<=1e6", max_err_rad, worst);
     CS_CHECK(max_err_rad < 3e-16);
 }
 
@@ -307,7 +311,7 @@ static void test_trig_special(void) {
     CHECK_BITS(c, 1.0);
     CS_CHECK_NEAR(cs_sin(CS_PI), 1.2246467991473532e-16, 1e-31);
     CS_CHECK_NEAR(cs_cos(CS_HALF_PI), 6.123233995736766e-17, 1e-32);
-    CS_CHECK(cs_tan(CS_HALF_PI) > 1.6e16);            /* finite: the double is not the pole */
+    CS_CHECK(cs_tan(CS_HALF_PI) > 1.6e16); /* finite: the double is not the pole */
     CS_CHECK(cs_tan(-CS_HALF_PI) < -1.6e16);
     CHECK_BITS(cs_cos(CS_PI), -1.0);
     CHECK_BITS(cs_sin(CS_HALF_PI), 1.0);
@@ -509,10 +513,30 @@ static uint64_t fnv1a_double(uint64_t h, double v) {
 }
 
 static double golden_input(rng_t *r, int i) {
-    static const double specials[] = {0.0, -0.0, (double)HUGE_VAL, -(double)HUGE_VAL, (double)NAN,
-                                      0x1p-1074, -0x1p-1074, 0x1p-1022, DBL_MAX, -DBL_MAX, 1.0, -1.0,
-                                      CS_PI, -CS_PI, CS_HALF_PI, CS_TWO_PI, 709.78, -745.13, 1e6,
-                                      0x1p20, 1e22, 0.5, 2.0, 1.5};
+    static const double specials[] = {0.0,
+                                      -0.0,
+                                      (double)HUGE_VAL,
+                                      -(double)HUGE_VAL,
+                                      (double)NAN,
+                                      0x1p-1074,
+                                      -0x1p-1074,
+                                      0x1p-1022,
+                                      DBL_MAX,
+                                      -DBL_MAX,
+                                      1.0,
+                                      -1.0,
+                                      CS_PI,
+                                      -CS_PI,
+                                      CS_HALF_PI,
+                                      CS_TWO_PI,
+                                      709.78,
+                                      -745.13,
+                                      1e6,
+                                      0x1p20,
+                                      1e22,
+                                      0.5,
+                                      2.0,
+                                      1.5};
     if (i < (int)(sizeof specials / sizeof specials[0])) {
         return specials[i];
     }
@@ -548,13 +572,11 @@ static void test_golden_bits(void) {
         h = fnv1a_double(h, cs_hypot2(x, prev));
         prev = x;
     }
-    printf("  golden hash 0x%016llx (expected 0x%016llx)\n", (unsigned long long)h,
-           (unsigned long long)GOLDEN_HASH);
+    printf("  golden hash 0x%016llx (expected 0x%016llx)\n", (unsigned long long)h, (unsigned long long)GOLDEN_HASH);
     CS_CHECK(h == GOLDEN_HASH);
 }
 
 CS_TEST_MAIN(CS_CASE(test_trig_accuracy), CS_CASE(test_atan2_accuracy), CS_CASE(test_atan2_fast_accuracy),
-             CS_CASE(test_exp_log_accuracy),
-             CS_CASE(test_wrap_accuracy), CS_CASE(test_trig_special), CS_CASE(test_atan2_special),
-             CS_CASE(test_exp_log_special), CS_CASE(test_sqrt_hypot), CS_CASE(test_identities),
-             CS_CASE(test_wrap_special), CS_CASE(test_golden_bits))
+             CS_CASE(test_exp_log_accuracy), CS_CASE(test_wrap_accuracy), CS_CASE(test_trig_special),
+             CS_CASE(test_atan2_special), CS_CASE(test_exp_log_special), CS_CASE(test_sqrt_hypot),
+             CS_CASE(test_identities), CS_CASE(test_wrap_special), CS_CASE(test_golden_bits))

@@ -24,8 +24,7 @@ static void motion_covariance_exactly_symmetric(void) {
     int asymmetric = 0, n = 0;
     for (int i = 0; i < 20000; i++) {
         cs_motion_t m;
-        cs_motion_arc(20.0 * cs_rng_uniform(&rng), 2.0 * (cs_rng_uniform(&rng) - 0.5), 0.2 * cs_rng_uniform(&rng),
-                      &m);
+        cs_motion_arc(20.0 * cs_rng_uniform(&rng), 2.0 * (cs_rng_uniform(&rng) - 0.5), 0.2 * cs_rng_uniform(&rng), &m);
         m.yaw_var_rad2 = 1e-4 * cs_rng_uniform(&rng);
         m.accel_mps2 = 8.0 * cs_rng_uniform(&rng);
         double yaw = 8.0 * (cs_rng_uniform(&rng) - 0.5);

@@ -60,9 +60,9 @@ typedef struct {
 
 static track_t g_track, g_other;
 static double g_sigma_range_m = 0.05, g_sigma_bearing_rad = 0.01; /* the simulated detections' noise */
-static bool g_colourless;                                          /* detections without colour */
-static double g_false_per_frame;  /* false detections per frame (uniform over the field of view within 12 m) */
-static double g_p_miss;           /* probability that a visible cone is not detected in a frame */
+static bool g_colourless;                                         /* detections without colour */
+static double g_false_per_frame; /* false detections per frame (uniform over the field of view within 12 m) */
+static double g_p_miss;          /* probability that a visible cone is not detected in a frame */
 static cs_slam_t g_slam, g_slam2;
 static cs_landmark_t g_known[CS_MAX_LANDMARKS + 1];
 
@@ -260,16 +260,16 @@ static void params_for(cs_params_t *p) {
 
 typedef struct {
     uint32_t frames;
-    uint32_t frames_to_find;   /* frames until the mode left RELOCALISING (0: never) */
+    uint32_t frames_to_find; /* frames until the mode left RELOCALISING (0: never) */
     double err_at_find_m;
-    double sum2_m2;            /* pose error^2 over the frames after the find */
+    double sum2_m2; /* pose error^2 over the frames after the find */
     uint32_t n_err;
     double max_err_m;
     double final_err_m;
-    double max_frame_us;       /* the slowest frame while relocalising (a shared machine: preemption shows) */
-    double search_us[4096];    /* the frames that ran a search slice */
+    double max_frame_us;    /* the slowest frame while relocalising (a shared machine: preemption shows) */
+    double search_us[4096]; /* the frames that ran a search slice */
     uint32_t n_search;
-    double max_loc_frame_us;   /* ... and while localising */
+    double max_loc_frame_us; /* ... and while localising */
 } drive_t;
 
 static double now_us(void) {
@@ -300,8 +300,10 @@ static void drive(const track_t *t, cs_slam_t *slam, double s0_m, double dist_m,
         o.stamp_us = t0_us + (cs_time_us_t)llround(tm * 1e6);
         o.wheel_rl_radps = (v - rate * half_t) / p->wheel_radius_m + 0.05 * cs_rng_gauss(&rng);
         o.wheel_rr_radps = (v + rate * half_t) / p->wheel_radius_m + 0.05 * cs_rng_gauss(&rng);
-        o.wheel_fl_radps = hyp(v - rate * half_t, rate * p->wheelbase_m) / p->wheel_radius_m + 0.05 * cs_rng_gauss(&rng);
-        o.wheel_fr_radps = hyp(v + rate * half_t, rate * p->wheelbase_m) / p->wheel_radius_m + 0.05 * cs_rng_gauss(&rng);
+        o.wheel_fl_radps = hyp(v - rate * half_t, rate * p->wheelbase_m) / p->wheel_radius_m +
+                           0.05 * cs_rng_gauss(&rng);
+        o.wheel_fr_radps = hyp(v + rate * half_t, rate * p->wheelbase_m) / p->wheel_radius_m +
+                           0.05 * cs_rng_gauss(&rng);
         o.steer_rad = atan1(p->wheelbase_m * k) + 0.002 * cs_rng_gauss(&rng);
         CS_IGNORE(cs_slam_add_odometry(slam, &o));
         while (next_frame_s <= tm + 1e-9) {
@@ -342,7 +344,7 @@ static void drive(const track_t *t, cs_slam_t *slam, double s0_m, double dist_m,
                 double rf = 1.0 + 11.0 * cs_sqrt(cs_rng_uniform(&rng)), bf = 2.0 * cs_rng_uniform(&rng) - 1.0;
                 cones[n].x_m = rf * cs_cos(bf);
                 cones[n].y_m = rf * cs_sin(bf);
-                cones[n].tag = (cs_tag_t)(uint32_t)(cs_rng_uniform(&rng) * 3.0) ; /* unknown, blue or yellow */
+                cones[n].tag = (cs_tag_t)(uint32_t)(cs_rng_uniform(&rng) * 3.0); /* unknown, blue or yellow */
                 n++;
             }
             cs_frame_t f = {t0_us + (cs_time_us_t)llround(next_frame_s * 1e6), n, cones};
@@ -1088,6 +1090,7 @@ static void no_heap(void) {
 
 CS_TEST_MAIN(CS_CASE(bad_arguments), CS_CASE(ids_and_calibration_kept), CS_CASE(skidpad_start_at_hint),
              CS_CASE(accel_start_at_hint), CS_CASE(small_window_first_frames), CS_CASE(global_search_finds_pose),
-             CS_CASE(offset_hint_found), CS_CASE(global_search_sweep), CS_CASE(camera_noise_hint_found), CS_CASE(other_track_not_found), CS_CASE(similar_track_sweep), CS_CASE(symmetric_track_ambiguous),
-             CS_CASE(skidpad_needs_hint_without_colour),
-             CS_CASE(keep_mapping_maps_beyond), CS_CASE(deterministic), CS_CASE(no_heap))
+             CS_CASE(offset_hint_found), CS_CASE(global_search_sweep), CS_CASE(camera_noise_hint_found),
+             CS_CASE(other_track_not_found), CS_CASE(similar_track_sweep), CS_CASE(symmetric_track_ambiguous),
+             CS_CASE(skidpad_needs_hint_without_colour), CS_CASE(keep_mapping_maps_beyond), CS_CASE(deterministic),
+             CS_CASE(no_heap))

@@ -7,7 +7,10 @@
 #include "cs_test.h"
 
 static void counts_match_weights(void) {
-    enum { N = 100, DRAWS = 2000 };
+    enum {
+        N = 100,
+        DRAWS = 2000
+    };
     double w[N];
     cs_rng_t rng;
     cs_rng_seed(&rng, 3);

@@ -48,8 +48,8 @@ static void closed_loop(cs_algorithm_t algo) {
     cs_scene_check_map(&g_scene, &g_slam, 0.3, &mc);
     printf("  %s: %u frames, %u cones: matched %u missing %u duplicates %u spurious %u, max err %.3f m, "
            "rms %.3f m; pose rms %.3f m max %.3f m; map %u\n",
-           algo == CS_ALGO_EKF ? "ekf" : "fastslam2", frames, g_scene.n_cones, mc.matched, mc.missing,
-           mc.duplicates, mc.spurious, mc.max_err_m, mc.rms_err_m, sqrt(pe.sum_sq_m2 / pe.n), pe.max_err_m,
+           algo == CS_ALGO_EKF ? "ekf" : "fastslam2", frames, g_scene.n_cones, mc.matched, mc.missing, mc.duplicates,
+           mc.spurious, mc.max_err_m, mc.rms_err_m, sqrt(pe.sum_sq_m2 / pe.n), pe.max_err_m,
            cs_slam_map_count(&g_slam));
     CS_CHECK_EQ_INT(mc.missing, 0);
     CS_CHECK_EQ_INT(mc.duplicates, 0);
@@ -331,6 +331,7 @@ static void swapped_colour_ekf(void) {
     swapped_colour_makes_no_duplicate(CS_ALGO_EKF);
 }
 
-CS_TEST_MAIN(CS_CASE(ekf_probation), CS_CASE(closed_loop_fastslam), CS_CASE(closed_loop_ekf), CS_CASE(deterministic_fastslam),
-             CS_CASE(deterministic_ekf), CS_CASE(map_changes), CS_CASE(map_updates_while_driving), CS_CASE(frame_over_capacity), CS_CASE(bad_arguments),
+CS_TEST_MAIN(CS_CASE(ekf_probation), CS_CASE(closed_loop_fastslam), CS_CASE(closed_loop_ekf),
+             CS_CASE(deterministic_fastslam), CS_CASE(deterministic_ekf), CS_CASE(map_changes),
+             CS_CASE(map_updates_while_driving), CS_CASE(frame_over_capacity), CS_CASE(bad_arguments),
              CS_CASE(swapped_colour_fastslam), CS_CASE(swapped_colour_ekf))

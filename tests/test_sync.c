@@ -67,7 +67,7 @@ static void rejects(void) {
     (void)cs_sync_push(&s, &a, &folded);
     (void)cs_sync_push(&s, &b, &folded);
     CS_CHECK_EQ_INT(cs_sync_push(&s, &old, &folded), CS_E_STALE);
-    CS_CHECK_EQ_INT(cs_sync_push(&s, &b, &folded), CS_E_STALE); /* equal stamp */
+    CS_CHECK_EQ_INT(cs_sync_push(&s, &b, &folded), CS_E_STALE);    /* equal stamp */
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 500), CS_E_STALE); /* before the first odometry */
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 2000 + p.sync_max_extrapolation_us + 1), CS_E_FUTURE);
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 2000 + p.sync_max_extrapolation_us), CS_OK);

@@ -112,10 +112,10 @@
 
 _Static_assert(CS_MAX_PARTICLES >= 1 && CS_MAX_PARTICLES <= 8192, "CS_MAX_PARTICLES out of range 1..8192");
 _Static_assert(CS_MAX_LANDMARKS >= 16 && CS_MAX_LANDMARKS <= 65536, "CS_MAX_LANDMARKS out of range 16..65536");
-_Static_assert(CS_EKF_MAX_LANDMARKS >= 1 && CS_EKF_MAX_LANDMARKS <= 2048,
-               "CS_EKF_MAX_LANDMARKS out of range 1..2048");
-_Static_assert(CS_EKF_MAX_SLOTS >= CS_EKF_MAX_LANDMARKS && CS_EKF_MAX_SLOTS <= CS_MAX_LANDMARKS,
-               "CS_EKF_MAX_SLOTS out of range CS_EKF_MAX_LANDMARKS..CS_MAX_LANDMARKS (ids and the grid span CS_MAX_LANDMARKS)");
+_Static_assert(CS_EKF_MAX_LANDMARKS >= 1 && CS_EKF_MAX_LANDMARKS <= 2048, "CS_EKF_MAX_LANDMARKS out of range 1..2048");
+_Static_assert(
+    CS_EKF_MAX_SLOTS >= CS_EKF_MAX_LANDMARKS && CS_EKF_MAX_SLOTS <= CS_MAX_LANDMARKS,
+    "CS_EKF_MAX_SLOTS out of range CS_EKF_MAX_LANDMARKS..CS_MAX_LANDMARKS (ids and the grid span CS_MAX_LANDMARKS)");
 _Static_assert(CS_EKF_FEJ == 0 || CS_EKF_FEJ == 1, "CS_EKF_FEJ must be 0 or 1");
 _Static_assert(CS_EKF_MAX_TENTATIVE >= 1 && CS_EKF_MAX_TENTATIVE <= 1024, "CS_EKF_MAX_TENTATIVE out of range 1..1024");
 _Static_assert(CS_MAX_CONES_PER_FRAME >= 1 && CS_MAX_CONES_PER_FRAME <= 1024,

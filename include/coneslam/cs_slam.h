@@ -103,13 +103,13 @@ CS_NODISCARD cs_status_t cs_slam_backend_status(const cs_slam_t *slam, cs_backen
 
 /* A known map to localise on: a saved map, a checkpoint, a known layout (skidpad, acceleration). */
 typedef struct {
-    const cs_landmark_t *cones;            /* world frame, with covariances; ids are kept */
+    const cs_landmark_t *cones; /* world frame, with covariances; ids are kept */
     uint32_t n_cones;
-    const cs_calibration_t *calibration;   /* NULL: learn the odometry calibration from scratch */
-    cs_pose_t pose_hint;                   /* where the car probably is ... */
-    double hint_radius_m;                  /* ... within this distance (< 0: anywhere on the map) */
-    double hint_yaw_rad;                   /* ... and this heading error (>= pi: any heading) */
-    bool keep_mapping;                     /* map cones beyond the known ones (else localise only) */
+    const cs_calibration_t *calibration; /* NULL: learn the odometry calibration from scratch */
+    cs_pose_t pose_hint;                 /* where the car probably is ... */
+    double hint_radius_m;                /* ... within this distance (< 0: anywhere on the map) */
+    double hint_yaw_rad;                 /* ... and this heading error (>= pi: any heading) */
+    bool keep_mapping;                   /* map cones beyond the known ones (else localise only) */
 } cs_known_map_t;
 
 /* After cs_slam_init and before the first frame: take map as the fixed map and localise on it. The

@@ -23,18 +23,18 @@ typedef int64_t cs_time_us_t;
 /* 0 is success; every failure is a distinct negative reason. */
 typedef enum {
     CS_OK = 0,
-    CS_E_ARG = -1,          /* a null pointer or an argument outside its documented range */
-    CS_E_PARAM = -2,        /* a cs_params_t field outside its range (cs_params_check names it) */
-    CS_E_STATE = -3,        /* call not valid in this state (e.g. not initialised) */
-    CS_E_STALE = -4,        /* input older than what was already processed: rejected, counted */
-    CS_E_FUTURE = -5,       /* perception stamp too far ahead of the newest odometry: rejected, counted */
-    CS_E_NO_ODOM = -6,      /* perception frame before any odometry: rejected, counted */
-    CS_E_INPUT = -7,        /* non-finite or absurd input value: rejected, counted */
-    CS_E_NUMERIC = -8,      /* internal only: the back-end's factorisation (src/backend/cs_sky.h) reports a
+    CS_E_ARG = -1,     /* a null pointer or an argument outside its documented range */
+    CS_E_PARAM = -2,   /* a cs_params_t field outside its range (cs_params_check names it) */
+    CS_E_STATE = -3,   /* call not valid in this state (e.g. not initialised) */
+    CS_E_STALE = -4,   /* input older than what was already processed: rejected, counted */
+    CS_E_FUTURE = -5,  /* perception stamp too far ahead of the newest odometry: rejected, counted */
+    CS_E_NO_ODOM = -6, /* perception frame before any odometry: rejected, counted */
+    CS_E_INPUT = -7,   /* non-finite or absurd input value: rejected, counted */
+    CS_E_NUMERIC = -8, /* internal only: the back-end's factorisation (src/backend/cs_sky.h) reports a
                              * matrix that is not positive definite to its caller inside the core. No public
                              * function returns it: a failed factorisation skips that update and is counted
                              * (cs_counters_t.numeric_failures, cs_backend_status_t.numeric_failures). */
-    CS_E_FULL = -9          /* an output buffer was too small: the rest is kept for the next call */
+    CS_E_FULL = -9     /* an output buffer was too small: the rest is kept for the next call */
 } cs_status_t;
 
 /* A static string for each code ("unknown status" for any other value). */
@@ -47,10 +47,10 @@ typedef enum {
 
 /* Cone classes as in the EUFS track files and the eufs_msgs cone message. */
 typedef enum {
-    CS_TAG_UNKNOWN = 0,     /* colour not known: matches a landmark of any colour */
-    CS_TAG_BLUE = 1,        /* left boundary */
-    CS_TAG_YELLOW = 2,      /* right boundary */
-    CS_TAG_ORANGE = 3,      /* small orange */
+    CS_TAG_UNKNOWN = 0, /* colour not known: matches a landmark of any colour */
+    CS_TAG_BLUE = 1,    /* left boundary */
+    CS_TAG_YELLOW = 2,  /* right boundary */
+    CS_TAG_ORANGE = 3,  /* small orange */
     CS_TAG_BIG_ORANGE = 4,
     CS_TAG_COUNT = 5
 } cs_tag_t;
@@ -68,7 +68,7 @@ typedef struct {
 typedef struct {
     cs_time_us_t stamp_us;
     cs_pose_t pose;
-    double cov[3][3];       /* over (x_m, y_m, yaw_rad): m^2, m*rad, rad^2 */
+    double cov[3][3]; /* over (x_m, y_m, yaw_rad): m^2, m*rad, rad^2 */
 } cs_pose_estimate_t;
 
 /* One odometry sample. Wheel speeds are angular (rad/s, positive forward); the CAN codec converts
@@ -80,7 +80,7 @@ typedef struct {
     double wheel_rl_radps;
     double wheel_rr_radps;
     double steer_rad;
-    double yaw_rate_radps;  /* used only when has_yaw_rate */
+    double yaw_rate_radps; /* used only when has_yaw_rate */
     bool has_yaw_rate;
 } cs_odom_sample_t;
 
@@ -92,7 +92,7 @@ typedef struct {
 } cs_cone_obs_t;
 
 typedef struct {
-    cs_time_us_t stamp_us;  /* capture time on the odometry's clock */
+    cs_time_us_t stamp_us; /* capture time on the odometry's clock */
     uint32_t n_cones;
     const cs_cone_obs_t *cones;
 } cs_frame_t;
@@ -106,8 +106,8 @@ typedef struct {
     double cov_xx_m2;
     double cov_xy_m2;
     double cov_yy_m2;
-    uint32_t n_obs;         /* times it was associated (incl. the observation that created it) */
-    bool confirmed;         /* false while tentative */
+    uint32_t n_obs; /* times it was associated (incl. the observation that created it) */
+    bool confirmed; /* false while tentative */
 } cs_landmark_t;
 
 typedef enum {
@@ -127,31 +127,31 @@ typedef struct {
  * the end (stats.json and /slam/status name each field; docs/formats.md lists them). */
 typedef struct {
     uint64_t odom_accepted;
-    uint64_t odom_rejected_stale;     /* stamp not after the newest sample */
-    uint64_t odom_rejected_input;     /* non-finite or absurd values */
+    uint64_t odom_rejected_stale; /* stamp not after the newest sample */
+    uint64_t odom_rejected_input; /* non-finite or absurd values */
     uint64_t frames_accepted;
-    uint64_t frames_rejected_stale;   /* stamp not after the last processed frame, or before the history */
-    uint64_t frames_rejected_future;  /* stamp too far ahead of the newest odometry */
+    uint64_t frames_rejected_stale;  /* stamp not after the last processed frame, or before the history */
+    uint64_t frames_rejected_future; /* stamp too far ahead of the newest odometry */
     uint64_t frames_rejected_no_odom;
-    uint64_t frames_extrapolated;     /* pose at stamp extrapolated from the newest sample */
+    uint64_t frames_extrapolated; /* pose at stamp extrapolated from the newest sample */
     uint64_t cones_accepted;
-    uint64_t cones_rejected_input;    /* non-finite, out of range, or bad tag */
-    uint64_t cones_over_capacity;     /* beyond CS_MAX_CONES_PER_FRAME */
+    uint64_t cones_rejected_input; /* non-finite, out of range, or bad tag */
+    uint64_t cones_over_capacity;  /* beyond CS_MAX_CONES_PER_FRAME */
     uint64_t landmarks_created;
     uint64_t landmarks_removed;
     uint64_t landmark_capacity_overflow; /* new landmark wanted, no free slot */
     uint64_t associations;
-    uint64_t ambiguous_ignored;       /* between the association gate and the new-landmark gate */
+    uint64_t ambiguous_ignored; /* between the association gate and the new-landmark gate */
     uint64_t resamples;
-    uint64_t numeric_failures;        /* a landmark update whose innovation covariance could not be inverted, or an
+    uint64_t numeric_failures;     /* a landmark update whose innovation covariance could not be inverted, or an
                                        * EKF factorisation that failed: that update was skipped */
-    uint64_t odom_ring_folded;        /* ring full: oldest sample folded into the pending motion */
-    uint64_t pool_exhausted;          /* FastSLAM: a landmark write found no free block in the copy-on-write pool
+    uint64_t odom_ring_folded;     /* ring full: oldest sample folded into the pending motion */
+    uint64_t pool_exhausted;       /* FastSLAM: a landmark write found no free block in the copy-on-write pool
                                        * (the pool is sized so this cannot happen; a non-zero count is a bug,
                                        * CS_ASSERT in checked builds): that landmark's update was skipped */
-    uint64_t candidates_truncated;    /* an observation had more landmarks in its association search radius than
+    uint64_t candidates_truncated; /* an observation had more landmarks in its association search radius than
                                        * CS_MAX_CANDIDATES: only the nearest were considered */
-    uint64_t visible_truncated;       /* a frame had more landmarks in range of the miss check than
+    uint64_t visible_truncated;    /* a frame had more landmarks in range of the miss check than
                                        * CS_MAX_VISIBLE: only the nearest were checked for a miss */
 } cs_counters_t;
 
@@ -169,9 +169,9 @@ typedef struct {
 
 /* What the filter is doing with its map (the lap-closure back-end, src/backend/). */
 typedef enum {
-    CS_MODE_MAPPING = 0,    /* building the map; no lap closure accepted yet */
-    CS_MODE_CLOSING = 1,    /* a closure was accepted; the back-end is smoothing the lap (a bounded slice per frame) */
-    CS_MODE_LOCALISING = 2, /* the corrected map was adopted: the pose is tracked against it */
+    CS_MODE_MAPPING = 0,     /* building the map; no lap closure accepted yet */
+    CS_MODE_CLOSING = 1,     /* a closure was accepted; the back-end is smoothing the lap (a bounded slice per frame) */
+    CS_MODE_LOCALISING = 2,  /* the corrected map was adopted: the pose is tracked against it */
     CS_MODE_RELOCALISING = 3 /* a known map was loaded (cs_slam_load_map): the pose on it is being searched for */
 } cs_mode_t;
 
@@ -181,48 +181,48 @@ const char *cs_mode_name(cs_mode_t mode);
 /* The back-end's record and its last solve. */
 typedef struct {
     cs_mode_t mode;
-    bool solving;                    /* a solve is running (a bounded slice per frame) or waits to be adopted */
+    bool solving; /* a solve is running (a bounded slice per frame) or waits to be adopted */
     uint32_t closures_accepted;
-    uint32_t closures_rejected;      /* candidates that failed verification (too few matches, ambiguous, residuals) */
-    cs_time_us_t closure_stamp_us;   /* frame of the accepted closure (0: none) */
-    cs_time_us_t adopted_stamp_us;   /* frame at which the corrected map was adopted (0: not yet) */
-    uint32_t closure_matches;        /* cones matched between the returning car and the stored map */
-    double closure_shift_m;          /* drift the closure found: translation ... */
-    double closure_rot_rad;          /* ... and rotation of the recent map onto the stored one */
-    double closure_rms_m;            /* residual of the matched cones after that fit */
-    uint32_t keyframes;              /* poses in the record */
-    uint32_t landmarks;              /* cones in the record */
-    uint32_t observations;           /* range-bearing factors in the record */
-    uint32_t variables;              /* scalar unknowns of the last solve ... */
-    uint32_t profile_entries;        /* ... and the entries of its normal equations' profile (of CS_BE_PROFILE) */
-    uint32_t iterations;             /* Gauss-Newton iterations of the last solve */
-    uint32_t slices;                 /* frames the last solve was spread over */
-    double cost_initial;             /* robust cost before and after the last solve */
+    uint32_t closures_rejected;    /* candidates that failed verification (too few matches, ambiguous, residuals) */
+    cs_time_us_t closure_stamp_us; /* frame of the accepted closure (0: none) */
+    cs_time_us_t adopted_stamp_us; /* frame at which the corrected map was adopted (0: not yet) */
+    uint32_t closure_matches;      /* cones matched between the returning car and the stored map */
+    double closure_shift_m;        /* drift the closure found: translation ... */
+    double closure_rot_rad;        /* ... and rotation of the recent map onto the stored one */
+    double closure_rms_m;          /* residual of the matched cones after that fit */
+    uint32_t keyframes;            /* poses in the record */
+    uint32_t landmarks;            /* cones in the record */
+    uint32_t observations;         /* range-bearing factors in the record */
+    uint32_t variables;            /* scalar unknowns of the last solve ... */
+    uint32_t profile_entries;      /* ... and the entries of its normal equations' profile (of CS_BE_PROFILE) */
+    uint32_t iterations;           /* Gauss-Newton iterations of the last solve */
+    uint32_t slices;               /* frames the last solve was spread over */
+    double cost_initial;           /* robust cost before and after the last solve */
     double cost_final;
-    double max_correction_m;         /* largest move of a keyframe by the last solve */
-    uint64_t record_overflow;        /* keyframes, observations or landmarks not recorded for lack of room */
-    uint64_t frames_solving;         /* frames that ran a slice of a solve */
-    uint32_t adoptions;              /* solved maps handed to the filter (the closure's, then one per lap) */
-    uint64_t numeric_failures;       /* solves abandoned: factorisation failed or profile over capacity */
-    double calib_gyro_bias_radps;    /* calibration residuals the back-end estimated on top of the online ones */
+    double max_correction_m;      /* largest move of a keyframe by the last solve */
+    uint64_t record_overflow;     /* keyframes, observations or landmarks not recorded for lack of room */
+    uint64_t frames_solving;      /* frames that ran a slice of a solve */
+    uint32_t adoptions;           /* solved maps handed to the filter (the closure's, then one per lap) */
+    uint64_t numeric_failures;    /* solves abandoned: factorisation failed or profile over capacity */
+    double calib_gyro_bias_radps; /* calibration residuals the back-end estimated on top of the online ones */
     double calib_curvature_radpm;
     double calib_speed_scale;
-    double calib_slip_pmps2;         /* distance over-read per m/s^2 of acceleration (wheel slip) */
+    double calib_slip_pmps2; /* distance over-read per m/s^2 of acceleration (wheel slip) */
     /* A known map (cs_slam_load_map) and the search for the pose on it (docs/backend.md). */
-    bool reloc_loaded;               /* a known map was loaded: no lap closure is searched, the map is not re-solved */
-    bool reloc_found;                /* the pose on the known map was found (or given: hint radius and heading 0) */
-    bool reloc_failed;               /* not found within reloc_max_travel_m / reloc_max_time_s: the node raises a fault */
-    uint32_t reloc_known_cones;      /* cones of the known map in the filter */
-    uint32_t reloc_frames;           /* frames held for the search (not fused) before the pose was found */
-    uint32_t reloc_searches;         /* searches run over the local map ... */
-    uint32_t reloc_rejected;         /* ... and those that found no pose that passed verification */
-    uint32_t reloc_local_cones;      /* cones of the local map (the car's odometry frame) at the last search */
-    uint32_t reloc_matches;          /* local cones matched 1:1 onto known cones by the accepted fit ... */
-    uint32_t reloc_rival_matches;    /* ... and by the best rival pose (1.5 m or 0.2 rad away) of the last search */
-    double reloc_rms_m;              /* residual of the matched cones after the accepted fit */
-    double reloc_travel_m;           /* driving from the first frame to the pose's discovery (or so far) */
-    cs_time_us_t reloc_stamp_us;     /* frame at which the pose was found (0: not yet) */
-    uint64_t reloc_work;             /* work units the searches spent (one a vote's pair test) */
+    bool reloc_loaded;            /* a known map was loaded: no lap closure is searched, the map is not re-solved */
+    bool reloc_found;             /* the pose on the known map was found (or given: hint radius and heading 0) */
+    bool reloc_failed;            /* not found within reloc_max_travel_m / reloc_max_time_s: the node raises a fault */
+    uint32_t reloc_known_cones;   /* cones of the known map in the filter */
+    uint32_t reloc_frames;        /* frames held for the search (not fused) before the pose was found */
+    uint32_t reloc_searches;      /* searches run over the local map ... */
+    uint32_t reloc_rejected;      /* ... and those that found no pose that passed verification */
+    uint32_t reloc_local_cones;   /* cones of the local map (the car's odometry frame) at the last search */
+    uint32_t reloc_matches;       /* local cones matched 1:1 onto known cones by the accepted fit ... */
+    uint32_t reloc_rival_matches; /* ... and by the best rival pose (1.5 m or 0.2 rad away) of the last search */
+    double reloc_rms_m;           /* residual of the matched cones after the accepted fit */
+    double reloc_travel_m;        /* driving from the first frame to the pose's discovery (or so far) */
+    cs_time_us_t reloc_stamp_us;  /* frame at which the pose was found (0: not yet) */
+    uint64_t reloc_work;          /* work units the searches spent (one a vote's pair test) */
 } cs_backend_status_t;
 
 #endif

@@ -122,7 +122,8 @@ void cs_be_heading_fix(cs_slam_t *slam) {
         const cs_motion_t *z = &be->kf[k].odo;
         double fix = 0.0;
         if (p->be_heading_fix && z->gyro_bias_dt_s > 0.0 && z->gyro_bias_var_int_rad2ps > 0.0) {
-            double b_k = z->gyro_bias_int_rad / z->gyro_bias_dt_s, v_k = z->gyro_bias_var_int_rad2ps / z->gyro_bias_dt_s;
+            double b_k = z->gyro_bias_int_rad / z->gyro_bias_dt_s,
+                   v_k = z->gyro_bias_var_int_rad2ps / z->gyro_bias_dt_s;
             double v_back = v_t + q * ((double)(t_end - be->kf[k].stamp_us) * 1e-6 + 0.5 * z->dt_s);
             double b_s = (b_k * v_back + b_t * v_k) / (v_k + v_back);
             fix = (b_k - b_s) * z->gyro_bias_dt_s;

@@ -15,7 +15,8 @@
 /* ---- cs_be.c: per-frame driver -------------------------------------------------------------- */
 void cs_be_init(cs_slam_t *slam, cs_pose_t start);
 /* After the filter's update of a frame: record, search for a closure, run a solver slice, adopt. */
-void cs_be_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *motion, const cs_obs_t *obs, uint32_t n_obs);
+void cs_be_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *motion, const cs_obs_t *obs,
+                 uint32_t n_obs);
 /* End of input: a pending solve runs to its end and is adopted at stamp_us (see cs_slam_finish). */
 void cs_be_finish(cs_slam_t *slam, cs_time_us_t stamp_us);
 /* Sets each keyframe's dyaw_fix_rad (when a solve starts): the heading each stretch would have had

@@ -342,7 +342,8 @@ bool cs_be_closure_search(cs_slam_t *slam, double *rot_rad, double *tx_m, double
     uint32_t nh = refine(be, p, pivot, loc, nl, sto, ns, n_rot, hyp, pairs);
     uint32_t best = UINT32_MAX;
     for (uint32_t h = 0; h < nh; h++) {
-        if (best == UINT32_MAX || hyp[h].n > hyp[best].n || (hyp[h].n == hyp[best].n && hyp[h].rms_m < hyp[best].rms_m)) {
+        if (best == UINT32_MAX || hyp[h].n > hyp[best].n ||
+            (hyp[h].n == hyp[best].n && hyp[h].rms_m < hyp[best].rms_m)) {
             best = h;
         }
     }

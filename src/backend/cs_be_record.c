@@ -171,8 +171,9 @@ bool cs_be_record(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *mot
     k->odo = be->pending;
     k->dyaw_fix_rad = 0.0;
     k->travel_m = be->kf[kf - 1].travel_m + be->pending.dist_m;
-    k->speed_mps = slam->sync.count > 0 ? slam->sync.ring[(slam->sync.head + slam->sync.count - 1) % CS_ODOM_RING_LEN].speed_mps
-                                        : 0.0;
+    k->speed_mps = slam->sync.count > 0
+                       ? slam->sync.ring[(slam->sync.head + slam->sync.count - 1) % CS_ODOM_RING_LEN].speed_mps
+                       : 0.0;
     k->obs_first = be->n_obs;
     k->n_obs = 0;
     cs_motion_identity(&be->pending);

@@ -612,7 +612,8 @@ static bool merge_rows(cs_slam_t *slam, double budget, double *work, uint32_t *m
             uint32_t bi = be->node_lm[j];
             cs_be_lm_t *b = &be->lm[bi];
             double dx = a->x_m - b->x_m, dy = a->y_m - b->y_m;
-            if (b->merged_into == CS_SLOT_NONE && dx * dx + dy * dy < r2 && cs_tag_compatible(cs_be_lm_tag(a), cs_be_lm_tag(b))) {
+            if (b->merged_into == CS_SLOT_NONE && dx * dx + dy * dy < r2 &&
+                cs_tag_compatible(cs_be_lm_tag(a), cs_be_lm_tag(b))) {
                 /* The later cone joins the earlier (node order is record order). */
                 b->merged_into = be->node_lm[be->row_cursor];
                 for (uint32_t t = 0; t < 4; t++) {
@@ -697,15 +698,11 @@ bool cs_be_solve_slice(cs_slam_t *slam) {
             prepare(slam);
             work += 20.0 * (double)(be->s_obs + be->s_kf + be->s_lm);
             break;
-        case CS_BE_EVALUATE:
-            evaluate(slam, budget - work, &work);
-            break;
-        case CS_BE_LINEARISE:
-            linearise_rows(slam, budget - work, &work);
-            break;
+        case CS_BE_EVALUATE: evaluate(slam, budget - work, &work); break;
+        case CS_BE_LINEARISE: linearise_rows(slam, budget - work, &work); break;
         case CS_BE_FACTOR: {
-            cs_status_t st = cs_sky_factor(be->h, be->row_ptr, be->first_col, be->n_var, &be->row_cursor,
-                                           budget - work, &work);
+            cs_status_t st = cs_sky_factor(be->h, be->row_ptr, be->first_col, be->n_var, &be->row_cursor, budget - work,
+                                           &work);
             if (st == CS_OK) {
                 be->phase = CS_BE_STEP;
             } else if (st == CS_E_NUMERIC) {
@@ -722,9 +719,7 @@ bool cs_be_solve_slice(cs_slam_t *slam) {
             }
             break;
         }
-        case CS_BE_STEP:
-            step(slam, &work);
-            break;
+        case CS_BE_STEP: step(slam, &work); break;
         case CS_BE_REASSOCIATE:
             if (reassociate_rows(slam, budget - work, &work, &be->merged_n)) {
                 be->phase = CS_BE_MERGE;
@@ -743,8 +738,7 @@ bool cs_be_solve_slice(cs_slam_t *slam) {
             }
             break;
         case CS_BE_IDLE:
-        case CS_BE_DONE:
-            break;
+        case CS_BE_DONE: break;
         }
     }
     return be->phase == CS_BE_DONE;

@@ -33,25 +33,25 @@
 #include "cs_motion.h"
 
 #define CELL_M 0.5
-#define CELL_LIMIT 32000        /* cells from the map's centre: +-16 km */
+#define CELL_LIMIT 32000 /* cells from the map's centre: +-16 km */
 #define HASH_EMPTY UINT32_MAX
-#define LOCAL_GATE_CHI2 9.21    /* a detection joins a local cone within this Mahalanobis distance^2 (99 %, 2 dof) */
+#define LOCAL_GATE_CHI2 9.21 /* a detection joins a local cone within this Mahalanobis distance^2 (99 %, 2 dof) */
 #define LOCAL_FLOOR_M2 (0.05 * 0.05) /* added to a detection's variances: the odometry between frames */
-#define LOCAL_MAX_ACROSS_M 0.8  /* detections wider than this across their bearing (sigma) are left out */
-#define LOCAL_READY_SIGMA_M 0.2 /* a local cone placed this well is used by the search */
+#define LOCAL_MAX_ACROSS_M 0.8       /* detections wider than this across their bearing (sigma) are left out */
+#define LOCAL_READY_SIGMA_M 0.2      /* a local cone placed this well is used by the search */
 #define COV_FLOOR_M2 (0.02 * 0.02)
 #define RIVAL_SHIFT_M 1.5
 #define RIVAL_ROT_RAD 0.2
 #define CONFLICT_M 2.5
 /* The hint is where the car started; the local map reaches it through the odometry, whose drift grows
  * with the driving before the search: the hint's window widens by this much per metre driven. */
-#define DRIFT_FRAC 0.03         /* of the distance (the closure search's default drift fraction) */
-#define DRIFT_YAW_RADPM 0.0005  /* heading, rad per metre */
-#define MATCH_UNITS 32u         /* work of matching one local cone (a grid query) in pair tests */
+#define DRIFT_FRAC 0.03        /* of the distance (the closure search's default drift fraction) */
+#define DRIFT_YAW_RADPM 0.0005 /* heading, rad per metre */
+#define MATCH_UNITS 32u        /* work of matching one local cone (a grid query) in pair tests */
 #define CELLS_PER_ROT 3u
 #define MIN_VOTES 3u
 #define PI 3.14159265358979323846
-#define UNKNOWN_SIGMA_M 1e3     /* the pose's sigma while it is unknown (radius < 0) */
+#define UNKNOWN_SIGMA_M 1e3 /* the pose's sigma while it is unknown (radius < 0) */
 
 static bool finite(double v) {
     return v == v && v - v == 0.0;
@@ -71,7 +71,8 @@ static cs_tag_t votes_tag(const uint8_t votes[4]) {
 
 static uint32_t slot_capacity(const cs_slam_t *slam) {
     /* Equal at the default capacities, not in general (cs_config.h). */
-    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS : (uint32_t)CS_MAX_LANDMARKS; /* NOLINT(bugprone-branch-clone) */
+    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS
+                                          : (uint32_t)CS_MAX_LANDMARKS; /* NOLINT(bugprone-branch-clone) */
 }
 
 void cs_reloc_init(cs_slam_t *slam) {
@@ -86,16 +87,16 @@ bool cs_reloc_holding(const cs_slam_t *slam) {
 /* ---- load ------------------------------------------------------------------------------------- */
 
 static bool cone_ok(const cs_landmark_t *c) {
-    bool ok = finite(c->x_m) && finite(c->y_m) && finite(c->cov_xx_m2) && finite(c->cov_xy_m2) &&
-              finite(c->cov_yy_m2);
+    bool ok = finite(c->x_m) && finite(c->y_m) && finite(c->cov_xx_m2) && finite(c->cov_xy_m2) && finite(c->cov_yy_m2);
     ok = ok && (int)c->tag >= (int)CS_TAG_UNKNOWN && (int)c->tag < (int)CS_TAG_COUNT;
-    return ok && c->cov_xx_m2 >= 0.0 && c->cov_yy_m2 >= 0.0 && c->cov_xx_m2 * c->cov_yy_m2 >= c->cov_xy_m2 * c->cov_xy_m2;
+    return ok && c->cov_xx_m2 >= 0.0 && c->cov_yy_m2 >= 0.0 &&
+           c->cov_xx_m2 * c->cov_yy_m2 >= c->cov_xy_m2 * c->cov_xy_m2;
 }
 
 static bool calib_ok(const cs_calibration_t *c) {
-    const double v[10] = {c->gyro_bias_radps,         c->gyro_bias_sigma_radps,     c->wheel_diff_scale,
-                          c->wheel_diff_scale_sigma,  c->wheel_diff_offset_radpm,   c->wheel_diff_offset_sigma_radpm,
-                          c->steer_offset_rad,        c->steer_offset_sigma_rad,    c->understeer_radpmps2,
+    const double v[10] = {c->gyro_bias_radps,          c->gyro_bias_sigma_radps,   c->wheel_diff_scale,
+                          c->wheel_diff_scale_sigma,   c->wheel_diff_offset_radpm, c->wheel_diff_offset_sigma_radpm,
+                          c->steer_offset_rad,         c->steer_offset_sigma_rad,  c->understeer_radpmps2,
                           c->understeer_sigma_radpmps2};
     for (int i = 0; i < 10; i++) {
         if (!finite(v[i]) || (i % 2 == 1 && v[i] < 0.0)) {
@@ -534,7 +535,8 @@ static void vote_cone(cs_reloc_t *r, uint32_t i, double sn, double cn, double gx
     double ax = r->s_x_m[i] - r->s_cx_m, ay = r->s_y_m[i] - r->s_cy_m;
     /* The centroid's position relative to the cells' origin, in cells, offset to stay positive (so a
      * conversion to an integer is the floor). */
-    double qx = (cn * ax - sn * ay + r->ref_x_m) / CELL_M - 32768.5, qy = (sn * ax + cn * ay + r->ref_y_m) / CELL_M - 32768.5;
+    double qx = (cn * ax - sn * ay + r->ref_x_m) / CELL_M - 32768.5,
+           qy = (sn * ax + cn * ay + r->ref_y_m) / CELL_M - 32768.5;
     double gcx = (gx - r->ref_x_m) / CELL_M + 32768.5, gcy = (gy - r->ref_y_m) / CELL_M + 32768.5;
     double lim2_cells = lim2 / (CELL_M * CELL_M);
     cs_tag_t tag = r->s_tag[i];
@@ -542,7 +544,8 @@ static void vote_cone(cs_reloc_t *r, uint32_t i, double sn, double cn, double gx
         if (tag != CS_TAG_UNKNOWN && r->win_tag[w] != (uint8_t)CS_TAG_UNKNOWN && r->win_tag[w] != (uint8_t)tag) {
             continue; /* cs_tag_compatible, inline */
         }
-        double vx = r->win_x_m[w] * (1.0 / CELL_M) - qx, vy = r->win_y_m[w] * (1.0 / CELL_M) - qy; /* the centroid, if i is this cone */
+        double vx = r->win_x_m[w] * (1.0 / CELL_M) - qx,
+               vy = r->win_y_m[w] * (1.0 / CELL_M) - qy; /* the centroid, if i is this cone */
         if (lim2 >= 0.0 && (vx - gcx) * (vx - gcx) + (vy - gcy) * (vy - gcy) > lim2_cells) {
             continue;
         }
@@ -781,7 +784,8 @@ static void fit(const cs_reloc_t *r, const uint32_t *pair, cs_reloc_hyp_t *h) {
 static cs_pose_t origin_of(const cs_reloc_t *r, const cs_reloc_hyp_t *h) {
     double sn, cn;
     cs_sincos(h->rot_rad, &sn, &cn);
-    cs_pose_t o = {h->cx_m - (cn * r->s_cx_m - sn * r->s_cy_m), h->cy_m - (sn * r->s_cx_m + cn * r->s_cy_m), h->rot_rad};
+    cs_pose_t o = {h->cx_m - (cn * r->s_cx_m - sn * r->s_cy_m), h->cy_m - (sn * r->s_cx_m + cn * r->s_cy_m),
+                   h->rot_rad};
     return o;
 }
 
@@ -876,7 +880,8 @@ static void decide(cs_slam_t *slam, cs_time_us_t stamp_us) {
     uint32_t best = CS_SLOT_NONE;
     for (uint32_t t = 0; t < r->n_top; t++) {
         const cs_reloc_hyp_t *h = &r->top[t];
-        if (best == CS_SLOT_NONE || h->n > r->top[best].n || (h->n == r->top[best].n && h->rms_m < r->top[best].rms_m)) {
+        if (best == CS_SLOT_NONE || h->n > r->top[best].n ||
+            (h->n == r->top[best].n && h->rms_m < r->top[best].rms_m)) {
             best = t;
         }
     }
