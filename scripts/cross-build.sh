@@ -40,7 +40,9 @@ file "$build/firmware/coneslam-node" | grep -q "ARM aarch64" || { echo "cross-bu
 echo "== ctest (aarch64 under qemu) =="
 # test_dds and test_checkpoint (the map-file writer thread) are left out under qemu-user: threads spin there (seen: 12 CPU-minutes without
 # progress); the DDS adapter is tested natively, and its decoder is plain C covered by fuzz_corpus_dds_cones.
-ctest --test-dir "$build" --output-on-failure -j "$(nproc)" --timeout 600 -E '^(test_dds|test_checkpoint)$'
+# test_contract too: its last case aborts a forked child (CS_ASSERT), and qemu-user blocks in that child for good
+# (seen: 5 min, 0.06 s of CPU); every other case of it is plain C, and the whole test runs natively and under ASan.
+ctest --test-dir "$build" --output-on-failure -j "$(nproc)" --timeout 600 -E '^(test_dds|test_checkpoint|test_contract)$'
 
 echo "== x86 vs aarch64 replays, byte for byte =="
 "$root/.venv/bin/python" -m harness.cross_check --x86 "$root/build" --aarch64 "$build" --out "$root/out/cross"

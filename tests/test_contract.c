@@ -7,6 +7,7 @@
 #include <math.h>
 #include <signal.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -352,6 +353,9 @@ static void assert_is_compiled_in_and_aborts(void) {
     pid_t pid = fork();
     CS_REQUIRE(pid >= 0);
     if (pid == 0) {
+        /* No core file: under qemu-user dumping the emulated process took minutes. */
+        struct rlimit no_core = {0, 0};
+        (void)setrlimit(RLIMIT_CORE, &no_core);
         close(fds[0]);
         dup2(fds[1], 2); /* the assert's line goes to the parent, not into the test log */
         cs_map_change_t out[4];
