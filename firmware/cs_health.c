@@ -71,9 +71,15 @@ uint32_t cs_health_update(cs_health_t *h, const cs_health_input_t *in) {
 
 const char *cs_health_bit_name(uint32_t bit) {
     static const char *const names[CS_FAULT_BITS] = {
-        "CAN_SILENT", "PERCEPTION_SILENT", "CAN_REJECTS", "PERCEPTION_REJECTS", "LOOP_SLIP", "NUMERIC",
-        "MAP_FULL",   "LOW_NEFF",          "DDS_WRITE",   "CLOCK",              "PERSIST",   NULL,
-        NULL,         NULL,                NULL,          NULL,                 "CAN_DOWN",  "WHEEL_SILENT",
+        "CAN_SILENT",   "PERCEPTION_SILENT",
+        "CAN_REJECTS",  "PERCEPTION_REJECTS",
+        "LOOP_SLIP",    "NUMERIC",
+        "MAP_FULL",     "LOW_NEFF",
+        "DDS_WRITE",    "CLOCK",
+        "PERSIST",      NULL,
+        NULL,           NULL,
+        NULL,           NULL,
+        "CAN_DOWN",     "WHEEL_SILENT",
         "STEER_SILENT",
     };
     return bit < CS_FAULT_BITS ? names[bit] : NULL;

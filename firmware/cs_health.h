@@ -21,21 +21,22 @@
 #include <stdbool.h>
 #include <stdint.h>
 
-#define CS_FAULT_CAN_SILENT (1u << 0)          /* wheel speeds or steering silent past their timeout */
-#define CS_FAULT_PERCEPTION_SILENT (1u << 1)   /* no cone frame accepted by the core within its timeout */
-#define CS_FAULT_CAN_REJECTS (1u << 2)         /* CAN frames rejected (length, range, unpack, core) */
-#define CS_FAULT_PERCEPTION_REJECTS (1u << 3)  /* cone samples rejected (DDS validation or the core) */
-#define CS_FAULT_LOOP_SLIP (1u << 4)           /* a loop cycle overran its period */
-#define CS_FAULT_NUMERIC (1u << 5)             /* the core skipped an update (factorisation failed) */
-#define CS_FAULT_MAP_FULL (1u << 6)            /* a new landmark found no free slot */
-#define CS_FAULT_LOW_NEFF (1u << 7)            /* FastSLAM N_eff below low_neff_ratio x particles */
-#define CS_FAULT_DDS_WRITE (1u << 8)           /* a DDS write failed */
-#define CS_FAULT_CLOCK (1u << 9)               /* a cone stamp disagreed with the node clock or odometry */
-#define CS_FAULT_PERSIST (1u << 10)            /* a checkpoint refused at start, a known map the pose was not found on, a failed write */
-#define CS_FAULT_CAN_DOWN (1u << 16)           /* the CAN interface is down, gone or its socket failed */
-#define CS_FAULT_WHEEL_SILENT (1u << 17)       /* detail of CAN_SILENT: the wheel speeds */
-#define CS_FAULT_STEER_SILENT (1u << 18)       /* detail of CAN_SILENT: the steering angle */
-#define CS_FAULT_BITS 19u                      /* bit positions 0..18 (11..15 unused) */
+#define CS_FAULT_CAN_SILENT (1u << 0)         /* wheel speeds or steering silent past their timeout */
+#define CS_FAULT_PERCEPTION_SILENT (1u << 1)  /* no cone frame accepted by the core within its timeout */
+#define CS_FAULT_CAN_REJECTS (1u << 2)        /* CAN frames rejected (length, range, unpack, core) */
+#define CS_FAULT_PERCEPTION_REJECTS (1u << 3) /* cone samples rejected (DDS validation or the core) */
+#define CS_FAULT_LOOP_SLIP (1u << 4)          /* a loop cycle overran its period */
+#define CS_FAULT_NUMERIC (1u << 5)            /* the core skipped an update (factorisation failed) */
+#define CS_FAULT_MAP_FULL (1u << 6)           /* a new landmark found no free slot */
+#define CS_FAULT_LOW_NEFF (1u << 7)           /* FastSLAM N_eff below low_neff_ratio x particles */
+#define CS_FAULT_DDS_WRITE (1u << 8)          /* a DDS write failed */
+#define CS_FAULT_CLOCK (1u << 9)              /* a cone stamp disagreed with the node clock or odometry */
+#define CS_FAULT_PERSIST \
+    (1u << 10) /* a checkpoint refused at start, a known map the pose was not found on, a failed write */
+#define CS_FAULT_CAN_DOWN (1u << 16)     /* the CAN interface is down, gone or its socket failed */
+#define CS_FAULT_WHEEL_SILENT (1u << 17) /* detail of CAN_SILENT: the wheel speeds */
+#define CS_FAULT_STEER_SILENT (1u << 18) /* detail of CAN_SILENT: the steering angle */
+#define CS_FAULT_BITS 19u                /* bit positions 0..18 (11..15 unused) */
 #define CS_FAULT_ALL 0x707FFu
 
 /* The event counters, in the order of cs_health_input_t.events. */
@@ -64,18 +65,18 @@ typedef struct {
     int64_t now_us;
     bool can_down;
     bool have_speed, have_steer, have_frame;
-    int64_t speed_us, steer_us;    /* newest wheel-speed and steering stamps */
-    int64_t frame_us;              /* arrival of the newest frame the core accepted */
+    int64_t speed_us, steer_us;          /* newest wheel-speed and steering stamps */
+    int64_t frame_us;                    /* arrival of the newest frame the core accepted */
     uint64_t events[CS_HEALTH_EV_COUNT]; /* monotonic counters (totals since start) */
-    bool persist_fault;            /* PERSIST: see CS_FAULT_PERSIST (the caller's checkpoint state) */
-    double neff;                   /* FastSLAM N_eff after the newest frame */
-    uint32_t n_particles;          /* 0 (EKF, or no frame yet): LOW_NEFF never set */
+    bool persist_fault;                  /* PERSIST: see CS_FAULT_PERSIST (the caller's checkpoint state) */
+    double neff;                         /* FastSLAM N_eff after the newest frame */
+    uint32_t n_particles;                /* 0 (EKF, or no frame yet): LOW_NEFF never set */
 } cs_health_input_t;
 
 typedef struct {
     cs_health_config_t cfg;
-    uint32_t faults;               /* the current word */
-    uint32_t seen;                 /* every bit ever set */
+    uint32_t faults; /* the current word */
+    uint32_t seen;   /* every bit ever set */
     bool started;
     uint64_t last[CS_HEALTH_EV_COUNT];
     int64_t rose_us[CS_HEALTH_EV_COUNT];

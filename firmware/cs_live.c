@@ -10,6 +10,8 @@
 #include <sys/mman.h>
 #include <time.h>
 
+#include <linux/can.h>
+
 #include "coneslam/cs_slam.h"
 #include "cs_checkpoint.h"
 #include "cs_dds.h"
@@ -19,8 +21,8 @@
 #include "cs_outputs.h"
 #include "cs_socketcan.h"
 
-#define CAN_BURST 256u  /* CAN frames consumed per cycle at most (100 Hz x 3 ids: ~3 per 10 ms) */
-#define DDS_BURST 8u    /* cone samples consumed per cycle at most */
+#define CAN_BURST 256u /* CAN frames consumed per cycle at most (100 Hz x 3 ids: ~3 per 10 ms) */
+#define DDS_BURST 8u   /* cone samples consumed per cycle at most */
 #define MAX_CHANGES 512u
 
 /* cs_health.h's bits are the IDL's (firmware/idl/coneslam_msgs.idl, generated into cs_dds.h): checked
@@ -68,8 +70,9 @@ static void realtime_setup(const cs_node_config_t *cfg) {
     if (cfg->rt_priority > 0) {
         struct sched_param sp = {.sched_priority = (int)cfg->rt_priority};
         if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0) {
-            fprintf(stderr, "coneslam-node: warning: SCHED_FIFO priority %u: %s (running SCHED_OTHER; grant "
-                            "CAP_SYS_NICE or RLIMIT_RTPRIO)\n",
+            fprintf(stderr,
+                    "coneslam-node: warning: SCHED_FIFO priority %u: %s (running SCHED_OTHER; grant "
+                    "CAP_SYS_NICE or RLIMIT_RTPRIO)\n",
                     cfg->rt_priority, strerror(errno));
         }
     }
@@ -91,6 +94,12 @@ typedef struct {
     const char *ifname;
 } recorder_t;
 
+static void recorder_close(recorder_t *r) {
+    if (r->can) fclose(r->can);
+    if (r->cones) fclose(r->cones);
+    r->can = r->cones = NULL;
+}
+
 static bool recorder_open(recorder_t *r, const cs_node_config_t *cfg, char *err, size_t err_len) {
     memset(r, 0, sizeof *r);
     if (cfg->record_dir[0] == '\0') {
@@ -109,6 +118,8 @@ static bool recorder_open(recorder_t *r, const cs_node_config_t *cfg, char *err,
     FILE *m = fopen(path, "w");
     if (r->can == NULL || r->cones == NULL || m == NULL) {
         snprintf(err, err_len, "%s: cannot write the recording: %s", cfg->record_dir, strerror(errno));
+        if (m != NULL) fclose(m);
+        recorder_close(r);
         return false;
     }
     fprintf(m,
@@ -150,10 +161,73 @@ static void record_frame(recorder_t *r, const cs_frame_t *f, int64_t t_rx_us) {
     fputs("]}\n", r->cones);
 }
 
-static void recorder_close(recorder_t *r) {
-    if (r->can) fclose(r->can);
-    if (r->cones) fclose(r->cones);
-    r->can = r->cones = NULL;
+/* ---- the node's clock --------------------------------------------------------------------------- */
+
+/* Live input stamps are CLOCK_REALTIME: the kernel's CAN receive stamps and the perception's header
+ * stamps. NTP or PTP may step that clock; the core needs one continuous timeline (a step forward would
+ * read as seconds of driving without odometry, a step back as odometry older than what it holds). The
+ * node's clock is CLOCK_REALTIME minus every step seen since start. A step is a change of REALTIME -
+ * MONOTONIC by more than CLOCK_STEP_US between two cycles (a slew moves it by microseconds per cycle).
+ * Stamps taken on the stepped clock are moved back by the steps before anything uses them (CAN stamps,
+ * accepted cone stamps, the health clock), so the core, the recording and the file outputs never see a
+ * step; what is published goes out on CLOCK_REALTIME as it is. Each step is a CLOCK event. */
+#define CLOCK_STEP_US 50000
+
+typedef struct {
+    int64_t rt_minus_mono_us; /* at the last cycle */
+    int64_t step_us;          /* the steps since start: node clock = REALTIME - step_us */
+    int64_t prev_step_us;     /* before the newest step: for a stamp taken just before it */
+    uint64_t steps;
+    int64_t max_step_us; /* the largest |step| */
+    bool started;
+} node_clock_t;
+
+/* REALTIME - MONOTONIC, from a REALTIME read between two MONOTONIC reads at most 1 ms apart (a
+ * preemption between the reads must not look like a step). */
+static int64_t rt_minus_mono(void) {
+    int64_t d = 0;
+    for (int k = 0; k < 4; k++) {
+        int64_t m0 = mono_us(), rt = realtime_us(), m1 = mono_us();
+        d = rt - (m0 + m1) / 2;
+        if (m1 - m0 <= 1000) {
+            break;
+        }
+    }
+    return d;
+}
+
+/* Once per cycle: finds a step since the last cycle. True when there was one. */
+static bool clock_update(node_clock_t *c) {
+    int64_t d = rt_minus_mono();
+    int64_t jump = d - c->rt_minus_mono_us;
+    c->rt_minus_mono_us = d;
+    if (!c->started) {
+        c->started = true;
+        return false;
+    }
+    if (jump <= CLOCK_STEP_US && jump >= -CLOCK_STEP_US) {
+        return false;
+    }
+    c->prev_step_us = c->step_us;
+    c->step_us += jump;
+    c->steps++;
+    if (jump > c->max_step_us || -jump > c->max_step_us) {
+        c->max_step_us = jump < 0 ? -jump : jump;
+    }
+    return true;
+}
+
+static int64_t node_now_us(const node_clock_t *c) {
+    return realtime_us() - c->step_us;
+}
+
+/* A REALTIME stamp onto the node's clock: moved back by the steps, or by those before the newest when
+ * that lands nearer now (a frame stamped before the step and read after it). */
+static int64_t node_stamp_us(const node_clock_t *c, int64_t stamp_rt_us, int64_t now_node_us) {
+    int64_t a = stamp_rt_us - c->step_us, b = stamp_rt_us - c->prev_step_us;
+    int64_t da = a > now_node_us ? a - now_node_us : now_node_us - a;
+    int64_t db = b > now_node_us ? b - now_node_us : now_node_us - b;
+    return da <= db ? a : b;
 }
 
 /* ---- the loop ----------------------------------------------------------------------------------- */
@@ -165,7 +239,7 @@ static cs_socketcan_t g_can;
 static cs_cone_obs_t g_cones[CS_DDS_MAX_CONES_IN];
 static cs_map_change_t g_changes[MAX_CHANGES];
 static cs_checkpoint_t g_ckpt;
-static cs_mapfile_t g_known;            /* the map the node starts on (a checkpoint or start_map) */
+static cs_mapfile_t g_known; /* the map the node starts on (a checkpoint or start_map) */
 static char g_filebuf[CS_MAPFILE_MAX_BYTES];
 
 typedef struct {
@@ -200,11 +274,11 @@ typedef struct {
     int64_t fault_logged_us[CS_FAULT_BITS];
     bool can_fault_logged;
     uint64_t slips;
-    uint64_t publish_errors;  /* publishes that did not succeed, whatever the reason */
+    uint64_t publish_errors; /* publishes that did not succeed, whatever the reason */
     int64_t max_cycle_us;
-    int64_t last_can_stamp;   /* t_rx of recorded frames: the last CAN frame consumed before them */
+    int64_t last_can_stamp; /* t_rx of recorded frames: the last CAN frame consumed before them */
     bool have_frame;
-    int64_t frame_us;         /* CLOCK_REALTIME when the core last accepted a frame */
+    int64_t frame_us; /* CLOCK_REALTIME when the core last accepted a frame */
     rate_t r_pose, r_map, r_upd, r_status;
     /* The back-end's mode and adoption count as last published: a change means the map was replaced
      * (cones moved, duplicates gone), so the map and its updates go out in the same cycle. */
@@ -214,14 +288,17 @@ typedef struct {
     int64_t updates_stamp_us; /* stamp of the map updates being published */
     /* persistence (docs/persistence.md) */
     bool have_ckpt;
-    bool persist_fault;       /* a checkpoint refused at start (until one is written), or no checkpoints */
+    bool persist_fault; /* a checkpoint refused at start (until one is written), or no checkpoints */
     bool have_last_frame;
     int64_t last_frame_stamp_us;
-    const char *start;        /* "resume", "map", "none" */
-    int load_status;          /* cs_slam_load_map's (1: not tried) */
+    const char *start; /* "resume", "map", "none" */
+    int load_status;   /* cs_slam_load_map's (1: not tried) */
     uint32_t start_cones;
     double resume_age_s;
     bool refused;
+    node_clock_t clock;
+    /* what is open, for the one cleanup path (live_close) */
+    bool have_can, have_dds;
 } live_t;
 
 static live_t g_live;
@@ -240,6 +317,7 @@ static void frame_hook(void *ctx, const cs_node_loop_t *loop, cs_time_us_t stamp
 
 /* CAN first: the odometry that covers a frame is in the core before the frame. */
 static void live_inputs(live_t *L) {
+    int64_t now = node_now_us(&L->clock);
     for (uint32_t k = 0; k < CAN_BURST; k++) {
         cs_can_rx_t rx;
         int r = cs_socketcan_read(&g_can, &rx);
@@ -247,8 +325,9 @@ static void live_inputs(live_t *L) {
             break;
         }
         if (rx.is_error) {
-            continue;
+            continue; /* counted by the adapter (error_frames): a bus problem, not our input */
         }
+        rx.stamp_us = node_stamp_us(&L->clock, rx.stamp_us, now);
         record_can(&L->rec, &rx);
         cs_node_loop_can(&g_loop, rx.id, rx.data, rx.len, rx.stamp_us);
         L->last_can_stamp = rx.stamp_us;
@@ -261,10 +340,11 @@ static void live_inputs(live_t *L) {
             break;
         }
         if (t == CS_DDS_FRAME) {
+            f.stamp_us = node_stamp_us(&L->clock, f.stamp_us, now);
             record_frame(&L->rec, &f, L->last_can_stamp);
             if (cs_node_loop_frame(&g_loop, &f)) {
                 L->have_frame = true;
-                L->frame_us = realtime_us();
+                L->frame_us = node_now_us(&L->clock);
             }
         }
     }
@@ -298,9 +378,9 @@ static uint32_t live_health(live_t *L) {
         fprintf(stderr, "coneslam-node: CAN %s back\n", L->cfg->can_interface);
         L->can_fault_logged = false;
     }
-    int64_t now_rt = realtime_us();
+    int64_t now = node_now_us(&L->clock);
     cs_health_input_t in;
-    cs_node_loop_health(&g_loop, now_rt, &in);
+    cs_node_loop_health(&g_loop, now, &in);
     in.can_down = can_fault != 0;
     in.have_frame = L->have_frame;
     in.frame_us = L->frame_us;
@@ -310,7 +390,8 @@ static uint32_t live_health(live_t *L) {
         dds_rejects += dc->rejected[r];
     }
     in.events[CS_HEALTH_EV_CONE_REJECTS] += dds_rejects + dc->take_errors;
-    in.events[CS_HEALTH_EV_CLOCK] += dc->rejected[CS_DDS_REJECT_TOO_OLD] + dc->rejected[CS_DDS_REJECT_FUTURE];
+    in.events[CS_HEALTH_EV_CLOCK] += dc->rejected[CS_DDS_REJECT_TOO_OLD] + dc->rejected[CS_DDS_REJECT_FUTURE] +
+                                     L->clock.steps;
     in.events[CS_HEALTH_EV_DDS_WRITE] = L->publish_errors;
     in.events[CS_HEALTH_EV_LOOP_SLIPS] = L->slips;
     in.persist_fault = in.persist_fault || L->persist_fault;
@@ -326,7 +407,7 @@ static uint32_t live_health(live_t *L) {
     uint32_t w = cs_health_update(&L->health, &in);
     log_fault_changes(L, before, w, mono_us());
     if (L->have_out) {
-        cs_outputs_faults(&L->out, now_rt, w);
+        cs_outputs_faults(&L->out, now, w);
     }
     return w;
 }
@@ -373,6 +454,7 @@ static void live_publish(live_t *L, uint32_t faults) {
     if (due(&L->r_pose, now)) {
         cs_pose_estimate_t e;
         if (cs_slam_get_pose_predicted(&g_slam, &e) == CS_OK) {
+            e.stamp_us += L->clock.step_us; /* the node's clock back onto CLOCK_REALTIME */
             L->publish_errors += cs_dds_publish_pose(&g_dds, &e, NULL) != CS_OK;
         }
     }
@@ -388,8 +470,10 @@ static void live_publish(live_t *L, uint32_t faults) {
     if (due(&L->r_upd, now) || replaced) {
         /* Everything pending, in batches (an adoption's moves and removals included). */
         L->updates_stamp_us = now_rt;
-        (void)cs_node_loop_changes(&g_loop, g_changes, MAX_CHANGES, CS_NODE_CHANGE_CALLS(MAX_CHANGES),
-                                   publish_changes, L);
+        /* CS_NODE_CHANGE_CALLS calls hand on all there can be, so false is the core refusing the drain
+         * (ARG/STATE): counted with the failed publishes (DDS_WRITE), not dropped. */
+        L->publish_errors += !cs_node_loop_changes(&g_loop, g_changes, MAX_CHANGES, CS_NODE_CHANGE_CALLS(MAX_CHANGES),
+                                                   publish_changes, L);
     }
     if (due(&L->r_map, now) || replaced) {
         L->map_republished += replaced;
@@ -405,30 +489,46 @@ static void live_publish(live_t *L, uint32_t faults) {
 static void live_stats_json(FILE *f, const void *ctx) {
     const live_t *L = ctx;
     const cs_dds_counters_t *d = cs_dds_counters(&g_dds);
-    fprintf(f, "  \"dds\": {\"samples\": %llu, \"accepted\": %llu, \"cones_accepted\": %llu", (unsigned long long)d->samples,
-            (unsigned long long)d->accepted, (unsigned long long)d->cones_accepted);
+    fprintf(f, "  \"dds\": {\"samples\": %llu, \"accepted\": %llu, \"cones_accepted\": %llu",
+            (unsigned long long)d->samples, (unsigned long long)d->accepted, (unsigned long long)d->cones_accepted);
     for (uint32_t r = 1; r < CS_DDS_REJECT_COUNT; r++) {
-        fprintf(f, ", \"rejected_%s\": %llu", cs_dds_reject_name((cs_dds_reject_t)r), (unsigned long long)d->rejected[r]);
+        fprintf(f, ", \"rejected_%s\": %llu", cs_dds_reject_name((cs_dds_reject_t)r),
+                (unsigned long long)d->rejected[r]);
     }
-    fprintf(f, ", \"rejected_core\": %llu, \"no_data\": %llu, \"take_errors\": %llu, \"maps_published\": %llu, "
-               "\"updates_published\": %llu, \"poses_published\": %llu, \"statuses_published\": %llu, "
-               "\"writes_failed\": %llu, \"map_truncated\": %llu},\n",
+    fprintf(f,
+            ", \"rejected_core\": %llu, \"no_data\": %llu, \"take_errors\": %llu, \"maps_published\": %llu, "
+            "\"updates_published\": %llu, \"poses_published\": %llu, \"statuses_published\": %llu, "
+            "\"writes_failed\": %llu, \"map_truncated\": %llu},\n",
             (unsigned long long)g_loop.frames_rejected, (unsigned long long)d->no_data,
             (unsigned long long)d->take_errors, (unsigned long long)d->maps_published,
             (unsigned long long)d->updates_published, (unsigned long long)d->poses_published,
             (unsigned long long)d->statuses_published, (unsigned long long)d->writes_failed,
             (unsigned long long)d->map_truncated);
-    fprintf(f, "  \"live\": {\"loop_slips\": %llu, \"loop_max_cycle_us\": %lld, \"publish_errors\": %llu, "
-               "\"map_republished\": %llu},\n",
+    fprintf(f,
+            "  \"live\": {\"loop_slips\": %llu, \"loop_max_cycle_us\": %lld, \"publish_errors\": %llu, "
+            "\"map_republished\": %llu, ",
             (unsigned long long)L->slips, (long long)L->max_cycle_us, (unsigned long long)L->publish_errors,
             (unsigned long long)L->map_republished);
+    const cs_socketcan_counters_t *sc = cs_socketcan_counters(&g_can);
+    fprintf(f,
+            "\"socketcan\": {\"rx_total\": %llu, \"frames\": %llu, \"dropped\": %llu, \"error_frames\": %llu, "
+            "\"rejected_fd\": %llu, \"rejected_malformed\": %llu, \"read_errors\": %llu, \"faults_raised\": %llu, "
+            "\"faults_cleared\": %llu, \"reopens\": %llu, \"reopen_failures\": %llu}, ",
+            (unsigned long long)sc->rx_total, (unsigned long long)sc->frames, (unsigned long long)sc->dropped,
+            (unsigned long long)sc->error_frames, (unsigned long long)sc->rejected_fd,
+            (unsigned long long)sc->rejected_malformed, (unsigned long long)sc->read_errors,
+            (unsigned long long)sc->faults_raised, (unsigned long long)sc->faults_cleared,
+            (unsigned long long)sc->reopens, (unsigned long long)sc->reopen_failures);
+    fprintf(f, "\"clock\": {\"steps\": %llu, \"step_us\": %lld, \"max_step_us\": %lld}},\n",
+            (unsigned long long)L->clock.steps, (long long)L->clock.step_us, (long long)L->clock.max_step_us);
     cs_checkpoint_stats_t c;
     cs_checkpoint_stats(&g_ckpt, &c);
-    fprintf(f, "  \"persist\": {\"start\": \"%s\", \"load_status\": %d, \"start_cones\": %u, \"resume_age_s\": %.3f, "
-               "\"refused\": %s, \"checkpoints\": {\"enabled\": %s, \"snapshots\": %llu, \"superseded\": %llu, "
-               "\"written\": %llu, \"failed\": %llu, \"last_stamp_us\": %lld, \"last_bytes\": %llu, "
-               "\"max_snapshot_us\": %.1f, \"mean_snapshot_us\": %.1f, \"max_format_us\": %.1f, "
-               "\"max_write_us\": %.1f}},\n",
+    fprintf(f,
+            "  \"persist\": {\"start\": \"%s\", \"load_status\": %d, \"start_cones\": %u, \"resume_age_s\": %.3f, "
+            "\"refused\": %s, \"checkpoints\": {\"enabled\": %s, \"snapshots\": %llu, \"superseded\": %llu, "
+            "\"written\": %llu, \"failed\": %llu, \"last_stamp_us\": %lld, \"last_bytes\": %llu, "
+            "\"max_snapshot_us\": %.1f, \"mean_snapshot_us\": %.1f, \"max_format_us\": %.1f, "
+            "\"max_write_us\": %.1f}},\n",
             L->start, L->load_status, L->start_cones, L->resume_age_s, L->refused ? "true" : "false",
             L->cfg->checkpoint ? "true" : "false", (unsigned long long)c.snapshots, (unsigned long long)c.superseded,
             (unsigned long long)c.written, (unsigned long long)c.failed, (long long)c.last_stamp_us,
@@ -470,20 +570,25 @@ static const char *dds_interfaces_xml(const char *list, char *buf, size_t cap) {
     return n < cap ? buf : NULL;
 }
 
-/* CAN, DDS, the recorder and the file outputs; on failure everything opened is closed again. */
+/* CAN (error frames asked for: counted, never decoded), DDS and the recorder. Each one opened is marked
+ * in L; on failure the caller's one cleanup path (live_close) closes what was. Returns 0 or 3. */
 static int live_open(live_t *L, const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
     char err[512];
     static char xml[1024];
     uint32_t ids[8];
     uint32_t n_ids = cs_can_odom_ids(ids, 8);
-    if (cs_socketcan_open(&g_can, cfg->can_interface, ids, n_ids, err, sizeof err) != CS_OK) {
+    cs_socketcan_opts_t so = cs_socketcan_defaults();
+    so.health_period_us = (int64_t)cfg->interface_check_ms * 1000;
+    so.err_mask = CAN_ERR_MASK;
+    if (cs_socketcan_open_opts(&g_can, cfg->can_interface, ids, n_ids, &so, err, sizeof err) != CS_OK) {
         fprintf(stderr, "coneslam-node: CAN: %s\n", err);
         return 3;
     }
+    L->have_can = true;
     cs_dds_config_t dcfg;
     cs_dds_config_default(&dcfg);
-    dcfg.cyclone_config_xml =
-        opts->dds_loopback ? cs_dds_loopback_config() : dds_interfaces_xml(cfg->interfaces, xml, sizeof xml);
+    dcfg.cyclone_config_xml = opts->dds_loopback ? cs_dds_loopback_config()
+                                                 : dds_interfaces_xml(cfg->interfaces, xml, sizeof xml);
     dcfg.expected_frame_id = cfg->cones_frame_id;
     dcfg.max_range_m = cfg->max_cone_range_m;
     dcfg.max_age_us = (int64_t)cfg->max_stamp_age_ms * 1000;
@@ -491,29 +596,51 @@ static int live_open(live_t *L, const cs_node_config_t *cfg, const cs_live_opts_
     if (cs_dds_open(&g_dds, cfg->domain_id, &dcfg, err, sizeof err) != CS_OK) {
         fprintf(stderr, "coneslam-node: DDS: %s\n", err);
         if (!opts->dds_loopback && cfg->interfaces[0] != '\0') {
-            fprintf(stderr, "coneslam-node: DDS is bound to [dds] interfaces = %s: does each exist and have an "
-                            "address?\n", cfg->interfaces);
+            fprintf(stderr,
+                    "coneslam-node: DDS is bound to [dds] interfaces = %s: does each exist and have an "
+                    "address?\n",
+                    cfg->interfaces);
         }
-        cs_socketcan_close(&g_can);
         return 3;
     }
+    L->have_dds = true;
     if (!recorder_open(&L->rec, cfg, err, sizeof err)) {
         fprintf(stderr, "coneslam-node: %s\n", err);
-        cs_dds_close(&g_dds);
-        cs_socketcan_close(&g_can);
         return 3;
     }
-    if (opts->out_dir != NULL) {
-        if (!cs_outputs_open(&L->out, opts->out_dir, 1.0, err, sizeof err)) {
-            fprintf(stderr, "coneslam-node: %s\n", err);
-            recorder_close(&L->rec);
-            cs_dds_close(&g_dds);
-            cs_socketcan_close(&g_can);
-            return 3;
-        }
-        L->have_out = true;
-    }
     return 0;
+}
+
+/* The file outputs, opened last (after the core's start), so that no later step can fail with them open
+ * and unfinished: cs_outputs_finish writes and closes them. Returns 0 or 3. */
+static int live_open_outputs(live_t *L, const cs_live_opts_t *opts) {
+    char err[512];
+    if (opts->out_dir == NULL) {
+        return 0;
+    }
+    if (!cs_outputs_open(&L->out, opts->out_dir, 1.0, err, sizeof err)) {
+        fprintf(stderr, "coneslam-node: %s\n", err);
+        return 3;
+    }
+    L->have_out = true;
+    return 0;
+}
+
+/* Everything live_open and live_start_checkpoints opened, whatever got that far: the one cleanup path. */
+static void live_close(live_t *L) {
+    recorder_close(&L->rec);
+    if (L->have_ckpt) {
+        cs_checkpoint_close(&g_ckpt); /* the waiting snapshot is written first */
+        L->have_ckpt = false;
+    }
+    if (L->have_dds) {
+        cs_dds_close(&g_dds);
+        L->have_dds = false;
+    }
+    if (L->have_can) {
+        cs_socketcan_close(&g_can);
+        L->have_can = false;
+    }
 }
 
 static void live_cycle_timing(live_t *L, int64_t cycle_start, int64_t period_us) {
@@ -546,8 +673,10 @@ static int live_start_map(live_t *L, const cs_node_config_t *cfg, cs_known_map_t
             double age_s = (double)(realtime_us() - g_known.stamp_us) * 1e-6;
             L->resume_age_s = age_s;
             if (age_s > cfg->resume_max_age_s || age_s < -1.0) {
-                fprintf(stderr, "coneslam-node: resume: %s is %.1f s old (limit [persist] resume_max_age_s = %g s): "
-                                "not resumed, starting clean\n", path, age_s, cfg->resume_max_age_s);
+                fprintf(stderr,
+                        "coneslam-node: resume: %s is %.1f s old (limit [persist] resume_max_age_s = %g s): "
+                        "not resumed, starting clean\n",
+                        path, age_s, cfg->resume_max_age_s);
             } else {
                 cs_pose_t hint = g_known.have_pose ? g_known.pose : *start;
                 if (!g_known.have_pose) rules.hint_radius_m = -1.0;
@@ -582,17 +711,9 @@ static int live_start_map(live_t *L, const cs_node_config_t *cfg, cs_known_map_t
     return 0;
 }
 
-int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
-    char err[512];
-    realtime_setup(cfg);
-    live_t *L = &g_live;
-    memset(L, 0, sizeof *L);
-    L->cfg = cfg;
-    L->algo = cfg->algorithm == CS_ALGO_EKF ? "ekf" : "fastslam2";
-    int orc = live_open(L, cfg, opts);
-    if (orc != 0) {
-        return orc;
-    }
+/* The core on its start map (live_start_map): init, the known map loaded, or a clean start when the core
+ * refuses it. Returns 0, or 2 when the start map or the core's init failed. */
+static int live_start_core(live_t *L, const cs_node_config_t *cfg) {
     cs_health_config_t hc = cs_node_health_config(cfg);
     cs_health_init(&L->health, &hc);
     g_loop.on_frame = frame_hook;
@@ -610,47 +731,55 @@ int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
         fprintf(stderr, "coneslam-node: core init failed: %s\n", cs_status_str(st));
         return 2;
     }
-    if (km.cones != NULL) {
-        st = cs_persist_load_map(&g_slam, &km);
-        L->load_status = (int)st;
-        L->start_cones = km.n_cones;
-        if (st == CS_OK) {
-            fprintf(stderr,
-                    "coneslam-node: known map: %u cones, pose hint (%.2f, %.2f, %.2f) within %.1f m, %.2f rad%s\n",
-                    km.n_cones, start.x_m, start.y_m, start.yaw_rad, km.hint_radius_m, km.hint_yaw_rad,
-                    km.keep_mapping ? ", mapping new cones" : "");
-        } else {
-            fprintf(stderr, "coneslam-node: the core refused the %s map (%s)%s; starting clean\n", L->start,
-                    cs_status_str(st), st == CS_E_STATE ? " [this build has no cs_slam_load_map]" : "");
-            L->persist_fault = true;
-            if (cs_node_loop_init(&g_loop, &g_slam, cfg->algorithm, &cfg->slam, start, cfg->seed, cfg->use_yaw_rate) !=
-                CS_OK) {
-                return 2;
-            }
-        }
+    if (km.cones == NULL) {
+        return 0;
     }
-    if (cfg->checkpoint) {
-        /* The writer thread is made here, at init: SCHED_OTHER with a raised nice whatever the loop gets. */
-        if (cs_checkpoint_open(&g_ckpt, cfg->checkpoint_dir, cfg->checkpoint_period_s, err, sizeof err)) {
-            L->have_ckpt = true;
-        } else {
-            fprintf(stderr, "coneslam-node: warning: %s: running without checkpoints\n", err);
-            L->persist_fault = true;
-        }
+    st = cs_persist_load_map(&g_slam, &km);
+    L->load_status = (int)st;
+    L->start_cones = km.n_cones;
+    if (st == CS_OK) {
+        fprintf(stderr, "coneslam-node: known map: %u cones, pose hint (%.2f, %.2f, %.2f) within %.1f m, %.2f rad%s\n",
+                km.n_cones, start.x_m, start.y_m, start.yaw_rad, km.hint_radius_m, km.hint_yaw_rad,
+                km.keep_mapping ? ", mapping new cones" : "");
+        return 0;
     }
+    fprintf(stderr, "coneslam-node: the core refused the %s map (%s)%s; starting clean\n", L->start, cs_status_str(st),
+            st == CS_E_STATE ? " [this build has no cs_slam_load_map]" : "");
+    L->persist_fault = true;
+    return cs_node_loop_init(&g_loop, &g_slam, cfg->algorithm, &cfg->slam, start, cfg->seed, cfg->use_yaw_rate) == CS_OK
+               ? 0
+               : 2;
+}
+
+/* The checkpoint writer thread, made here at init (SCHED_OTHER with a raised nice whatever the loop
+ * gets); a failure is a warning and the PERSIST fault, not an exit. */
+static void live_start_checkpoints(live_t *L, const cs_node_config_t *cfg) {
+    char err[512];
+    if (!cfg->checkpoint) {
+        return;
+    }
+    if (cs_checkpoint_open(&g_ckpt, cfg->checkpoint_dir, cfg->checkpoint_period_s, err, sizeof err)) {
+        L->have_ckpt = true;
+    } else {
+        fprintf(stderr, "coneslam-node: warning: %s: running without checkpoints\n", err);
+        L->persist_fault = true;
+    }
+}
+
+/* Cycles until a signal or the duration: wait for input, consume it, health, outputs, timing. */
+static void live_loop(live_t *L, const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
     struct sigaction sa;
     memset(&sa, 0, sizeof sa);
     sa.sa_handler = on_signal;
     sigaction(SIGINT, &sa, NULL);
     sigaction(SIGTERM, &sa, NULL);
-
-    fprintf(stderr, "coneslam-node: live: %s on %s, DDS domain %u%s, %s\n", L->algo, cfg->can_interface,
-            cfg->domain_id, opts->dds_loopback ? " (loopback)" : "",
-            cfg->record_dir[0] ? cfg->record_dir : "not recording");
+    fprintf(stderr, "coneslam-node: live: %s on %s, DDS domain %u%s, %s\n", L->algo, cfg->can_interface, cfg->domain_id,
+            opts->dds_loopback ? " (loopback)" : "", cfg->record_dir[0] ? cfg->record_dir : "not recording");
     int64_t t0 = mono_us();
     L->r_pose = rate(cfg->pose_rate_hz, t0), L->r_map = rate(cfg->map_rate_hz, t0);
     L->r_upd = rate(cfg->updates_rate_hz, t0), L->r_status = rate(cfg->status_rate_hz, t0);
     int64_t period_us = (int64_t)cfg->loop_period_ms * 1000;
+    (void)clock_update(&L->clock);
     while (!g_stop) {
         if (opts->duration_s > 0.0 && (double)(mono_us() - t0) * 1e-6 >= opts->duration_s) {
             break;
@@ -661,17 +790,31 @@ int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
             fprintf(stderr, "coneslam-node: poll: %s\n", strerror(errno));
         }
         int64_t cycle_start = mono_us();
+        if (clock_update(&L->clock)) {
+            fprintf(stderr,
+                    "coneslam-node: CLOCK_REALTIME stepped by %+.6f s (%llu steps, %+.6f s in all): input "
+                    "stamps moved back onto the node's clock\n",
+                    (double)(L->clock.step_us - L->clock.prev_step_us) * 1e-6, (unsigned long long)L->clock.steps,
+                    (double)L->clock.step_us * 1e-6);
+        }
         live_inputs(L);
         live_publish(L, live_health(L));
         live_cycle_timing(L, cycle_start, period_us);
     }
-    fprintf(stderr, "coneslam-node: stopping: %llu frames, map %u cones, %llu loop slips (max cycle %lld us), "
-                    "faults 0x%05X (ever set: 0x%05X)\n",
+}
+
+/* After the loop: the log line, --save-map, map.csv and stats.json. Returns 0 or 3. */
+static int live_finish(live_t *L, const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
+    char err[512];
+    fprintf(stderr,
+            "coneslam-node: stopping: %llu frames, map %u cones, %llu loop slips (max cycle %lld us), "
+            "faults 0x%05X (ever set: 0x%05X)\n",
             (unsigned long long)g_loop.frame_latency.count, cs_slam_map_count(&g_slam), (unsigned long long)L->slips,
             (long long)L->max_cycle_us, L->health.faults, L->health.seen);
     recorder_close(&L->rec);
     if (L->have_ckpt) {
         cs_checkpoint_close(&g_ckpt); /* the waiting snapshot is written first */
+        L->have_ckpt = false;
     }
     int rc = 0;
     if (cfg->save_map[0] != '\0') {
@@ -687,12 +830,33 @@ int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
     }
     if (L->have_out) {
         cs_outputs_extra_t extra = {NULL, &L->health, live_stats_json, L};
+        L->have_out = false;
         if (!cs_outputs_finish(&L->out, opts->out_dir, &g_loop, &extra, L->algo, cfg->seed, err, sizeof err)) {
             fprintf(stderr, "coneslam-node: %s\n", err);
             rc = 3;
         }
     }
-    cs_dds_close(&g_dds);
-    cs_socketcan_close(&g_can);
+    return rc;
+}
+
+int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
+    realtime_setup(cfg);
+    live_t *L = &g_live;
+    memset(L, 0, sizeof *L);
+    L->cfg = cfg;
+    L->algo = cfg->algorithm == CS_ALGO_EKF ? "ekf" : "fastslam2";
+    int rc = live_open(L, cfg, opts);
+    if (rc == 0) {
+        rc = live_start_core(L, cfg);
+    }
+    if (rc == 0) {
+        live_start_checkpoints(L, cfg);
+        rc = live_open_outputs(L, opts);
+    }
+    if (rc == 0) {
+        live_loop(L, cfg, opts);
+        rc = live_finish(L, cfg, opts);
+    }
+    live_close(L);
     return rc;
 }

@@ -77,7 +77,7 @@ bool cs_node_loop_changes(cs_node_loop_t *loop, cs_map_change_t *buf, uint32_t c
             sink(ctx, buf, n);
         }
         if (st != CS_E_FULL) {
-            return true;
+            return st == CS_OK; /* CS_E_ARG / CS_E_STATE: the core refused the call; the caller hears of it */
         }
     }
     return false;
@@ -97,7 +97,7 @@ void cs_node_loop_health(const cs_node_loop_t *loop, int64_t now_us, cs_health_i
                                            loop->odom_rejected;
     in->events[CS_HEALTH_EV_CONE_REJECTS] = loop->frames_rejected;
     const cs_counters_t *c = cs_slam_counters(loop->slam);
-    in->events[CS_HEALTH_EV_NUMERIC] = c->numeric_failures;
+    in->events[CS_HEALTH_EV_NUMERIC] = c->numeric_failures + c->pool_exhausted; /* a skipped update either way */
     in->events[CS_HEALTH_EV_MAP_FULL] = c->landmark_capacity_overflow;
     /* A frame stamped ahead of the newest odometry by more than the sync allows: the perception clock and
      * the CAN stamps (the node's clock) disagree. */

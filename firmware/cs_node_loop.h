@@ -31,7 +31,7 @@ struct cs_node_loop {
     /* Stamp of the slowest frame of each (0: none yet), to find it in poses.csv and events.csv. */
     cs_time_us_t frame_worst_stamp_us, closing_worst_stamp_us, solve_worst_stamp_us;
     uint64_t frames_in;
-    uint64_t frames_rejected;     /* by the core: stale, future, no odometry (by reason in its counters) */
+    uint64_t frames_rejected; /* by the core: stale, future, no odometry (by reason in its counters) */
     uint64_t odom_rejected;
     cs_frame_hook_t on_frame;
     void *hook_ctx;
@@ -45,10 +45,12 @@ bool cs_node_loop_frame(cs_node_loop_t *loop, const cs_frame_t *frame);
 /* Hands the core's pending map changes (cs_slam_changes) to sink in batches of at most cap, buf being the
  * caller's buffer of cap entries, calling the core at most max_calls times: a full buffer is handed on
  * and the core resumes where it stopped. True when everything pending went out; false when some is
- * left (the next call resumes: nothing is lost). An adoption can move every cone and remove duplicates:
- * CS_NODE_CHANGE_CALLS(cap) calls hand on everything there can be (a REMOVED and a NEW per slot). */
+ * left (the next call resumes: nothing is lost) or the core refused the call (CS_E_ARG, CS_E_STATE: a
+ * state not initialised, a bug of the caller's; nothing was handed on). An adoption can move every cone
+ * and remove duplicates: CS_NODE_CHANGE_CALLS(cap) calls hand on everything there can be (a REMOVED and
+ * a NEW per slot). */
 typedef void (*cs_changes_sink_t)(void *ctx, const cs_map_change_t *changes, uint32_t n);
-#define CS_NODE_CHANGE_CALLS(cap) ((2u * (uint32_t)CS_MAX_LANDMARKS + (cap) - 1u) / (cap) + 1u)
+#define CS_NODE_CHANGE_CALLS(cap) ((2u * (uint32_t)CS_MAX_LANDMARKS + (cap)-1u) / (cap) + 1u)
 bool cs_node_loop_changes(cs_node_loop_t *loop, cs_map_change_t *buf, uint32_t cap, uint32_t max_calls,
                           cs_changes_sink_t sink, void *ctx);
 /* The health inputs the loop body knows (CAN stamps and rejections, the core's counters, N_eff) at

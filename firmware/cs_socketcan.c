@@ -23,8 +23,8 @@
 _Static_assert(CS_SOCKETCAN_IFNAME_LEN == IFNAMSIZ, "CS_SOCKETCAN_IFNAME_LEN must equal IFNAMSIZ");
 
 /* A control buffer large enough for a nanosecond stamp, a microsecond stamp and the drop counter. */
-#define CS_CMSG_LEN (CMSG_SPACE(sizeof(struct timespec)) + CMSG_SPACE(sizeof(struct timeval)) + \
-                     CMSG_SPACE(sizeof(uint32_t)) + 64u)
+#define CS_CMSG_LEN \
+    (CMSG_SPACE(sizeof(struct timespec)) + CMSG_SPACE(sizeof(struct timeval)) + CMSG_SPACE(sizeof(uint32_t)) + 64u)
 
 cs_socketcan_opts_t cs_socketcan_defaults(void) {
     cs_socketcan_opts_t o;
@@ -85,8 +85,7 @@ static int open_socket(const cs_socketcan_t *s, int *ifindex_out, bool *up_out, 
     int fd = socket(PF_CAN, SOCK_RAW | SOCK_NONBLOCK | SOCK_CLOEXEC, CAN_RAW);
     if (fd < 0) {
         *err_no = errno;
-        set_err(err, err_len,
-                "SocketCAN unavailable: socket(PF_CAN, SOCK_RAW, CAN_RAW): %s%s", strerror(*err_no),
+        set_err(err, err_len, "SocketCAN unavailable: socket(PF_CAN, SOCK_RAW, CAN_RAW): %s%s", strerror(*err_no),
                 *err_no == EAFNOSUPPORT ? " (this kernel has no CAN support: load the can and can_raw modules, "
                                           "or run inside scripts/vm-run.sh)"
                                         : "");
@@ -187,8 +186,7 @@ cs_status_t cs_socketcan_open_opts(cs_socketcan_t *s, const char *ifname, const 
     memset(s, 0, sizeof *s);
     s->fd = -1;
     if (ifname == NULL || ifname[0] == 0 || strnlen(ifname, IFNAMSIZ) >= IFNAMSIZ) {
-        set_err(err, err_len, "%s: interface name must be 1..15 characters%s", ifname == NULL ? "(null)" : ifname,
-                "");
+        set_err(err, err_len, "%s: interface name must be 1..15 characters%s", ifname == NULL ? "(null)" : ifname, "");
         return CS_E_ARG;
     }
     memcpy(s->ifname, ifname, strlen(ifname) + 1);

@@ -43,8 +43,8 @@
 #endif
 _Static_assert(CS_SOCKETCAN_MAX_IDS >= 1u && CS_SOCKETCAN_MAX_IDS <= 512u, "CS_SOCKETCAN_MAX_IDS out of range");
 
-#define CS_SOCKETCAN_IFNAME_LEN 16u  /* IFNAMSIZ, including the terminating NUL */
-#define CS_SOCKETCAN_READ_BURST 64u  /* rejected frames skipped per read call before it returns 0 */
+#define CS_SOCKETCAN_IFNAME_LEN 16u /* IFNAMSIZ, including the terminating NUL */
+#define CS_SOCKETCAN_READ_BURST 64u /* rejected frames skipped per read call before it returns 0 */
 
 /* Fault bits (cs_socketcan_t.fault). Zero: healthy. */
 enum {
@@ -55,11 +55,11 @@ enum {
 };
 
 typedef struct {
-    uint32_t id;       /* 11-bit id; for an error frame the CAN_ERR_* class bits (without CAN_ERR_FLAG) */
-    uint8_t len;       /* 0..8 */
-    bool is_error;     /* an error frame (only when opts.err_mask asked for them) */
+    uint32_t id;   /* 11-bit id; for an error frame the CAN_ERR_* class bits (without CAN_ERR_FLAG) */
+    uint8_t len;   /* 0..8 */
+    bool is_error; /* an error frame (only when opts.err_mask asked for them) */
     uint8_t data[8];
-    int64_t stamp_us;  /* kernel receive time, CLOCK_REALTIME, microseconds */
+    int64_t stamp_us; /* kernel receive time, CLOCK_REALTIME, microseconds */
 } cs_can_rx_t;
 
 typedef struct {
@@ -70,39 +70,39 @@ typedef struct {
 } cs_socketcan_opts_t;
 
 typedef struct {
-    uint64_t frames;            /* classic data frames returned by cs_socketcan_read */
-    uint64_t rx_total;          /* everything the socket delivered, accepted or not */
-    uint64_t dropped;           /* lost in the kernel: receive queue full (SO_RXQ_OVFL deltas) */
-    uint64_t rejected_fd;       /* CAN FD frames */
-    uint64_t rejected_remote;   /* RTR frames (the kernel filter should keep them out) */
-    uint64_t rejected_extended; /* 29-bit ids (the kernel filter should keep them out) */
-    uint64_t rejected_malformed; /* a read that is not a whole CAN frame, or a DLC over 8 */
-    uint64_t error_frames;      /* error frames returned (err_mask set) */
+    uint64_t frames;               /* classic data frames returned by cs_socketcan_read */
+    uint64_t rx_total;             /* everything the socket delivered, accepted or not */
+    uint64_t dropped;              /* lost in the kernel: receive queue full (SO_RXQ_OVFL deltas) */
+    uint64_t rejected_fd;          /* CAN FD frames */
+    uint64_t rejected_remote;      /* RTR frames (the kernel filter should keep them out) */
+    uint64_t rejected_extended;    /* 29-bit ids (the kernel filter should keep them out) */
+    uint64_t rejected_malformed;   /* a read that is not a whole CAN frame, or a DLC over 8 */
+    uint64_t error_frames;         /* error frames returned (err_mask set) */
     uint64_t error_frames_ignored; /* error frames that arrived without being asked for */
-    uint64_t no_kernel_stamp;   /* stamped in user space instead */
-    uint64_t read_errors;       /* recvmsg failures other than EAGAIN/EINTR */
-    uint64_t faults_raised;     /* transitions healthy -> faulted */
-    uint64_t faults_cleared;    /* transitions faulted -> healthy */
-    uint64_t reopens;           /* socket re-created after the kernel unbound it */
+    uint64_t no_kernel_stamp;      /* stamped in user space instead */
+    uint64_t read_errors;          /* recvmsg failures other than EAGAIN/EINTR */
+    uint64_t faults_raised;        /* transitions healthy -> faulted */
+    uint64_t faults_cleared;       /* transitions faulted -> healthy */
+    uint64_t reopens;              /* socket re-created after the kernel unbound it */
     uint64_t reopen_failures;
-    uint64_t health_checks;     /* interface flag checks done */
+    uint64_t health_checks; /* interface flag checks done */
 } cs_socketcan_counters_t;
 
 typedef struct {
-    int fd;                     /* -1 when closed */
-    int ifindex;                /* the index the socket was bound to */
+    int fd;      /* -1 when closed */
+    int ifindex; /* the index the socket was bound to */
     char ifname[CS_SOCKETCAN_IFNAME_LEN];
     uint32_t ids[CS_SOCKETCAN_MAX_IDS];
     uint32_t n_ids;
     cs_socketcan_opts_t opts;
-    uint32_t fault;             /* CS_SOCKETCAN_FAULT_* bits */
-    int fault_errno;            /* the errno behind the newest fault bit (0 when none) */
-    bool check_now;             /* a read error asks poll_health to re-check at once */
-    bool need_reopen;           /* the kernel unbound the socket: re-create it when the interface is back */
+    uint32_t fault;   /* CS_SOCKETCAN_FAULT_* bits */
+    int fault_errno;  /* the errno behind the newest fault bit (0 when none) */
+    bool check_now;   /* a read error asks poll_health to re-check at once */
+    bool need_reopen; /* the kernel unbound the socket: re-create it when the interface is back */
     bool have_ovfl;
-    uint32_t last_ovfl;         /* the kernel's cumulative drop count at the last frame */
-    int64_t last_check_us;      /* poll_health's clock */
-    int64_t last_traffic_us;    /* poll_health's clock, when rx_total last grew */
+    uint32_t last_ovfl;      /* the kernel's cumulative drop count at the last frame */
+    int64_t last_check_us;   /* poll_health's clock */
+    int64_t last_traffic_us; /* poll_health's clock, when rx_total last grew */
     uint64_t rx_at_last_traffic;
     bool health_started;
     cs_socketcan_counters_t counters;

@@ -30,7 +30,7 @@ class NodeRun:
 
 
 def node_binary(build_dir: str | Path | None = None) -> Path:
-    build = Path(build_dir or os.environ.get("CS_BUILD_DIR", REPO_ROOT / "build"))
+    build = Path(build_dir or os.environ.get("CS_BUILD_DIR") or REPO_ROOT / "build")
     node = build / "firmware" / "coneslam-node"
     if not node.exists():
         raise NodeError(f"{node} does not exist: build the project first (scripts/setup.sh)")

@@ -6,14 +6,14 @@
 #   scripts/lint.sh --fix            first apply clang-format (CS_LINT_C=1 only) and ruff's safe fixes, then check
 #   scripts/lint.sh --steps ruff,mypy   only these steps (format, tidy, ruff, mypy)
 # Environment:
-#   CS_LINT_C      1: the C steps (format, tidy) run; 0 (the default below, until the tree is formatted): skipped
+#   CS_LINT_C      1 (default): the C steps (format, tidy) run; 0: skipped (quicker local runs)
 #   CS_LINT_ROOT   the tree to check (default: this repository); the lint test points it at a temporary copy
 #   CS_BUILD_DIR   the build whose compile_commands.json clang-tidy reads (default ROOT/build; configured
 #                  with -DCMAKE_EXPORT_COMPILE_COMMANDS=ON here when it has none)
 #   CS_PYTHON      the Python with ruff and mypy (default: this repository's .venv)
 set -uo pipefail
 repo=$(cd "$(dirname "$0")/.." && pwd)
-: "${CS_LINT_C:=0}"  # the C format/tidy steps: flip to 1 once the C tree has been formatted (issue 16)
+: "${CS_LINT_C:=1}"  # the C format/tidy steps (0 skips them)
 root=$(cd "${CS_LINT_ROOT:-$repo}" && pwd)
 build="${CS_BUILD_DIR:-$root/build}"
 python="${CS_PYTHON:-$repo/.venv/bin/python}"
@@ -73,7 +73,7 @@ run_mypy() {
 for step in format tidy ruff mypy; do
   want "$step" || continue
   if [[ "$step" == format || "$step" == tidy ]] && [ "$CS_LINT_C" != 1 ]; then
-    echo "== lint: $step skipped (CS_LINT_C=0: the C tree is not formatted yet) =="
+    echo "== lint: $step skipped (CS_LINT_C=0) =="
     continue
   fi
   echo "== lint: $step =="

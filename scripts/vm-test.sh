@@ -8,6 +8,8 @@
 #   scripts/vm-test.sh -k down_up -x         extra pytest arguments go after the selection
 #   scripts/vm-test.sh harness/tests/test_socketcan.py   given paths replace the default file list
 #   CS_VM_TEST_TARGETS="socketcan_probe" scripts/vm-test.sh   build only these targets (default: all)
+#   CS_ASAN_BUILD_DIR=...   the ASan build whose coneslam-node the early-exit leak test runs (default
+#                           build-asan/, built by scripts/test.sh; the test skips without one)
 #
 # On a host where CAN works (ip link add dev vcan0 type vcan succeeds: a normal Linux box, the car),
 # no VM is needed: .venv/bin/python -m pytest -m vcan harness/tests (as root for the down/up tests).
@@ -26,6 +28,14 @@ if [ -n "$targets" ]; then
   timeout 900 cmake --build "$build" --target $targets >&2
 else
   timeout 900 cmake --build "$build" >&2
+fi
+
+# The early-exit leak test (test_live.py) runs the ASan + UBSan node: build it where there is one.
+asan="${CS_ASAN_BUILD_DIR:-$root/build-asan}"
+if [ -f "$asan/CMakeCache.txt" ]; then
+  echo "vm-test: building coneslam-node in $asan (the leak test's)" >&2
+  timeout 900 cmake --build "$asan" --target coneslam-node >&2
+  export CS_ASAN_BUILD_DIR="$asan"
 fi
 
 results="$root/out/vm-test"

@@ -63,8 +63,8 @@ static bool ready(const cs_slam_t *slam) {
 
 static uint32_t slot_capacity(const cs_slam_t *slam) {
     /* Equal at the default capacities, not in general (cs_config.h). */
-    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS
-                                          : (uint32_t)CS_MAX_LANDMARKS; /* NOLINT(bugprone-branch-clone) */
+    /* NOLINTNEXTLINE(bugprone-branch-clone) */
+    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS : (uint32_t)CS_MAX_LANDMARKS;
 }
 
 static bool landmark_at(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out) {

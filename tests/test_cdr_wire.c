@@ -160,16 +160,16 @@ static const cs_dds_twist_t k_twist = {3.5, 0.2, 0.01, 0.0004};
 
 /* The Status fields by width, each filled with a distinct value (64-bit ones above 2^32), so a swapped or
  * narrowed field shows on the other side. */
+/* clang-format off */
 #define STATUS_U32(X) \
-    X(lap) \
-    X(cones_in_map) X(latency_median_us) X(latency_p99_us) X(latency_max_us) X(loop_max_cycle_us) X(faults) \
-        X(closures_accepted) X(closures_rejected) X(closure_matches) X(adoptions)
+    X(lap) X(cones_in_map) X(latency_median_us) X(latency_p99_us) X(latency_max_us) X(loop_max_cycle_us) \
+    X(faults) X(closures_accepted) X(closures_rejected) X(closure_matches) X(adoptions)
 #define STATUS_U64(X) \
-    X(latency_count) \
-    X(loop_slips) X(can_frames) X(can_odom_samples) X(can_ignored_id) X(can_rejected_length) X(can_rejected_range) \
-        X(can_rejected_unpack) X(odom_rejected) X(cones_samples) X(cones_frames_accepted) X(cones_rejected_malformed) \
-            X(cones_rejected_nonfinite) X(cones_rejected_range) X(cones_rejected_capacity) X(cones_rejected_frame_id) \
-                X(cones_rejected_too_old) X(cones_rejected_future) X(cones_rejected_core)
+    X(latency_count) X(loop_slips) X(can_frames) X(can_odom_samples) X(can_ignored_id) X(can_rejected_length) \
+    X(can_rejected_range) X(can_rejected_unpack) X(odom_rejected) X(cones_samples) X(cones_frames_accepted) \
+    X(cones_rejected_malformed) X(cones_rejected_nonfinite) X(cones_rejected_range) X(cones_rejected_capacity) \
+    X(cones_rejected_frame_id) X(cones_rejected_too_old) X(cones_rejected_future) X(cones_rejected_core)
+/* clang-format on */
 #define STATUS_I64(X) X(closure_stamp_us) X(adopted_stamp_us)
 #define STATUS_F64(X) X(effective_particles) X(closure_shift_m) X(closure_rot_rad) X(closure_rms_m)
 

@@ -11,33 +11,36 @@ DDS stays on loopback (a unique domain id per test).
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
-import signal
 import subprocess
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import can
-import numpy as np
 import pytest
 
-from harness import bars, evaluate
+from harness import bars
 from harness.dds_io import DdsPeer, loopback_config_xml, unique_domain_id
-from harness.node import REPO_ROOT, node_binary, run_replay
+from harness.faults import (
+    START_TIMEOUT_S,
+    Feeder,
+    can_events,
+    poses_to_track_frame,
+    start_node,
+    stop_node,
+    to_track_frame,
+)
+from harness.node import REPO_ROOT, run_replay
 from harness.suite import make_run
 from harness.tests.test_socketcan import Vcan, vcan  # noqa: F401 - the vcan0 fixture
 from harness.track import load_eufs_csv
 
 pytestmark = pytest.mark.vcan
 
-# Emulated CPUs are slow: generous limits for processes to come up and for DDS to match. The node's
-# stamp-age limit is relaxed for the same reason (a late feeder is not what these tests measure).
-START_TIMEOUT_S = 60.0
+# The node's stamp-age limit is relaxed for emulated CPUs (a late feeder is not what these tests measure).
 CONFIG = """[dds]
 max_stamp_age_ms = 5000
 max_stamp_lead_ms = 1000
@@ -47,109 +50,12 @@ mlock = false
 """
 
 
-def _can_events(run_dir: Path) -> list[tuple[int, int, bytes]]:
-    out = []
-    for line in (run_dir / "can.log").read_text().splitlines():
-        stamp, _iface, frame = line.split()[:3]
-        ident, data = frame.split("#")
-        t_us = int(round(float(stamp.strip("()")) * 1e6))
-        out.append((t_us, int(ident, 16), bytes.fromhex(data)))
-    return out
+def _start_node(tmp: Path, iface: str, domain: int, algorithm: str) -> tuple[subprocess.Popen[bytes], Path, Path, Path]:
+    return start_node(tmp, iface, domain, CONFIG, algorithm)
 
 
-def _cone_events(run_dir: Path) -> list[tuple[int, int, list[tuple[float, float, str]]]]:
-    out = []
-    for line in (run_dir / "cones.jsonl").read_text().splitlines():
-        d = json.loads(line)
-        out.append((int(round(d["t_rx"] * 1e6)), int(round(d["t"] * 1e6)),
-                    [(c["x"], c["y"], c["tag"]) for c in d["cones"]]))
-    return out
-
-
-class Feeder:
-    """Replays a run's inputs onto vcan0 and DDS in real time (wall clock = sim clock + offset)."""
-
-    def __init__(self, run_dir: Path, iface: str, peer: DdsPeer, extra=None) -> None:  # noqa: ANN001
-        self.events = [(t, 0, ("can", i, d)) for t, i, d in _can_events(run_dir)]
-        self.events += [(t_rx, 1, ("cones", t, c)) for t_rx, t, c in _cone_events(run_dir)]
-        self.events += list(extra or [])
-        self.events.sort(key=lambda e: (e[0], e[1]))
-        self.bus = can.Bus(interface="socketcan", channel=iface)
-        self.peer = peer
-        self.late_s = 0.0
-        self.offset_s = 0.0  # wall clock minus sim clock, once run() started
-
-    def run(self) -> None:
-        t0_sim = self.events[0][0]
-        t0_wall = time.time() + 0.2
-        self.offset_s = t0_wall - t0_sim * 1e-6
-        for t, _k, ev in self.events:
-            target = t0_wall + (t - t0_sim) * 1e-6
-            delay = target - time.time()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                self.late_s = max(self.late_s, -delay)
-            if ev[0] == "can":
-                self.bus.send(can.Message(arbitration_id=ev[1], data=ev[2], is_extended_id=False))
-            elif ev[0] == "cones":
-                stamp_wall_us = int((t0_wall + (ev[1] - t0_sim) * 1e-6) * 1e6)
-                self.peer.publish_cones(stamp_wall_us, ev[2])
-            else:  # ("call", fn): bad input injected at its time
-                ev[1](self)
-        self.bus.shutdown()
-
-
-def _start_node(tmp: Path, iface: str, domain: int, algorithm: str) -> tuple[subprocess.Popen, Path, Path, Path]:
-    cfg = tmp / "live.ini"
-    cfg.write_text(CONFIG)
-    out, rec = tmp / "live_out", tmp / "recorded"
-    log = (tmp / "node.log").open("w")
-    env = dict(os.environ, CYCLONEDDS_URI=loopback_config_xml())
-    proc = subprocess.Popen([str(node_binary()), "--config", str(cfg), "--can", iface, "--domain", str(domain),
-                             "--dds-loopback", "--algorithm", algorithm, "--record", str(rec), "--out", str(out)],
-                            stdout=log, stderr=subprocess.STDOUT, env=env)
-    return proc, cfg, out, rec
-
-
-def _stop(proc: subprocess.Popen, tmp: Path) -> str:
-    proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=120)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        raise
-    log = (tmp / "node.log").read_text()
-    assert proc.returncode == 0, f"node exited {proc.returncode}; log:\n{log}"
-    return log
-
-
-def _to_track_frame(map_csv: Path, start: tuple[float, float, float], dst: Path) -> None:
-    """The live node's map frame is its start pose; the track's is the world: move the map over."""
-    x0, y0, yaw0 = start
-    c, s = math.cos(yaw0), math.sin(yaw0)
-    rows = list(csv.DictReader(map_csv.open()))
-    with dst.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()) if rows else ["id", "tag", "x", "y"])
-        w.writeheader()
-        for r in rows:
-            x, y = float(r["x"]), float(r["y"])
-            r["x"], r["y"] = f"{x0 + c * x - s * y:.9f}", f"{y0 + s * x + c * y:.9f}"
-            w.writerow(r)
-
-
-def _poses_to_track_frame(poses_csv: Path, start: tuple[float, float, float], offset_s: float, dst: Path) -> None:
-    """Poses into the track frame, stamps back onto the simulation's clock (the node stamped in wall time)."""
-    x0, y0, yaw0 = start
-    c, s = math.cos(yaw0), math.sin(yaw0)
-    lines = poses_csv.read_text().splitlines()
-    out = [lines[0]]
-    for line in lines[1:]:
-        t, x, y, yaw = line.split(",")
-        X, Y = float(x), float(y)
-        out.append(f"{float(t) - offset_s:.6f},{x0 + c * X - s * Y:.9f},{y0 + s * X + c * Y:.9f},"
-                   f"{float(yaw) + yaw0:.9f}")
-    dst.write_text("\n".join(out) + "\n")
+def _stop(proc: subprocess.Popen[bytes], tmp: Path) -> str:
+    return stop_node(proc, tmp)
 
 
 @dataclass
@@ -209,8 +115,8 @@ def test_live_meets_the_accuracy_bar(live_session: LiveSession) -> None:
     start = load_eufs_csv(s.run_dir / "track.csv").car_start
     judged = s.tmp / "judged"
     judged.mkdir(exist_ok=True)
-    _to_track_frame(s.out / "map.csv", start, judged / "map.csv")
-    _poses_to_track_frame(s.out / "poses.csv", start, s.offset_s, judged / "poses.csv")
+    to_track_frame(s.out / "map.csv", start, judged / "map.csv")
+    poses_to_track_frame(s.out / "poses.csv", start, s.offset_s, judged / "poses.csv")
     (judged / "stats.json").write_text((s.out / "stats.json").read_text())
     from harness import plots
 
@@ -224,7 +130,7 @@ def test_bad_input_is_counted_and_leaves_the_map_alone(vcan: Vcan, tmp_path: Pat
     run_dir = tmp_path / "sim"
     make_run(REPO_ROOT / "tracks" / "acceleration.csv", 1, run_dir)
     domain = unique_domain_id("bad")
-    can_ev = _can_events(run_dir)
+    can_ev = can_events(run_dir)
     t_mid = can_ev[len(can_ev) // 2][0]
 
     def bad_can(f: Feeder) -> None:
@@ -246,7 +152,8 @@ def test_bad_input_is_counted_and_leaves_the_map_alone(vcan: Vcan, tmp_path: Pat
     with DdsPeer(domain) as peer:
         proc, cfg, out, rec = _start_node(tmp_path, vcan.iface, domain, "fastslam2")
         peer.wait_matched(timeout_s=START_TIMEOUT_S)
-        feeder = Feeder(run_dir, vcan.iface, peer, extra=[(t_mid, 2, ("call", bad_can)), (t_mid, 3, ("call", bad_cones))])
+        feeder = Feeder(run_dir, vcan.iface, peer,
+                        extra=[(t_mid, 2, ("call", bad_can)), (t_mid, 3, ("call", bad_cones))])
         feeder.run()
         time.sleep(1.0)
         status = DdsPeer.take_all(peer.status_reader)
@@ -263,9 +170,64 @@ def test_bad_input_is_counted_and_leaves_the_map_alone(vcan: Vcan, tmp_path: Pat
     clean.mkdir()
     for name in ("cones.jsonl", "meta.json"):
         (clean / name).write_text((rec / name).read_text())
-    good = [l for l in (rec / "can.log").read_text().splitlines()
-            if not (" 525#010203 " in l or " 523#0000000000000000 " in l or " 525#D007D007D007D007 " in l)]
+    good = [ln for ln in (rec / "can.log").read_text().splitlines()
+            if not (" 525#010203 " in ln or " 523#0000000000000000 " in ln or " 525#D007D007D007D007 " in ln)]
     assert len(good) == len((rec / "can.log").read_text().splitlines()) - 3
     (clean / "can.log").write_text("\n".join(good) + "\n")
     rep = run_replay(clean, tmp_path / "clean_out", algorithm="fastslam2", config=cfg)
     assert (out / "map.csv").read_text() == (rep.out_dir / "map.csv").read_text()
+
+
+# ---- early exits: one cleanup path -------------------------------------------------------------------
+def _asan_node() -> Path:
+    """coneslam-node from the ASan + UBSan build (CS_ASAN_NODE, else CS_ASAN_BUILD_DIR/firmware, else build-asan)."""
+    if os.environ.get("CS_ASAN_NODE"):
+        return Path(os.environ["CS_ASAN_NODE"])
+    build = Path(os.environ.get("CS_ASAN_BUILD_DIR", REPO_ROOT / "build-asan"))
+    return build / "firmware" / "coneslam-node"
+
+
+# Allocations the runtimes keep for the process's life by design (LeakSanitizer suppressions, by frame).
+# A strdup inside glibc is __GI___strdup (ours would be ASan's __interceptor_strdup): the time-zone and
+# name-service caches it keeps; the unwinder cannot see its caller.
+LSAN_RUNTIME_KEEPS = ("libstdc++.so",      # libstdc++'s emergency exception-allocation pool (72704 bytes)
+                      "tzset", "__tzfile_read", "__tzstring",  # glibc's time-zone cache (localtime)
+                      "__GI___strdup")
+
+
+@pytest.mark.parametrize("how", ["start_map_missing", "record_dir_uncreatable"])
+def test_an_early_exit_closes_everything(vcan: Vcan, tmp_path: Path, how: str) -> None:  # noqa: F811
+    """An exit after CAN and DDS are open (a start map that cannot be read: exit 2; a record directory that
+    cannot be created: exit 3) goes through the one cleanup path: LeakSanitizer, with globals not counted
+    as roots (use_globals=0: the node's state is static, so what only a global still points to at exit was
+    never closed), finds nothing. Before cs_live_run had one cleanup path, the start map's exit left the
+    DDS participant, the CAN socket, the recorder's and the outputs' files open, and this reported 17
+    allocations (29.7 kB) of them. Suppressed: what the C and C++ runtimes keep for the process's life on
+    purpose (glibc's time-zone cache, libstdc++'s exception pool), never the node's or Cyclone's."""
+    node = _asan_node()
+    if not node.exists():
+        pytest.skip(f"no ASan build of the node at {node} (scripts/test.sh builds build-asan; or set CS_ASAN_NODE)")
+    cfg = tmp_path / "early.ini"
+    record = tmp_path / "rec"
+    if how == "start_map_missing":
+        cfg.write_text(CONFIG + f"[persist]\nstart_map = {tmp_path / 'no-such.map'}\n")
+        want = 2
+    else:
+        blocker = tmp_path / "a-file"
+        blocker.write_text("not a directory\n")
+        record = blocker / "rec"  # mkdir fails: ENOTDIR
+        cfg.write_text(CONFIG)
+        want = 3
+    supp = tmp_path / "lsan.supp"
+    supp.write_text("".join(f"leak:{f}\n" for f in LSAN_RUNTIME_KEEPS))
+    env = dict(os.environ, CYCLONEDDS_URI=loopback_config_xml(),
+               ASAN_OPTIONS="detect_leaks=1:abort_on_error=0:fast_unwind_on_malloc=0",
+               LSAN_OPTIONS=f"use_globals=0:suppressions={supp}", UBSAN_OPTIONS="print_stacktrace=1")
+    r = subprocess.run([str(node), "--config", str(cfg), "--can", vcan.iface, "--domain", str(unique_domain_id(how)),
+                        "--dds-loopback", "--record", str(record), "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=300, env=env)
+    log = REPO_ROOT / "out" / "early-exit" / f"{how}-{node.parent.name}-{node.name}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    log.write_text(r.stdout + r.stderr)
+    assert "LeakSanitizer" not in r.stderr, f"leaks on the {how} exit (log: {log}):\n{r.stderr[-6000:]}"
+    assert r.returncode == want, f"exit {r.returncode} (expected {want}; log: {log}):\n{r.stderr[-4000:]}"

@@ -16,25 +16,20 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import can
 import pytest
-from cyclonedds.sub import DataReader
-from cyclonedds.topic import Topic
 
 from harness import dds_types as dt
-from harness.dds_io import DdsPeer, _qos, unique_domain_id
+from harness.dds_io import DdsPeer, unique_domain_id
+from harness.faults import START_TIMEOUT_S, Feeder, ReaderLog, deep_reader, ip, start_node
 from harness.node import REPO_ROOT
 from harness.suite import make_run
-from harness.tests.test_live import CONFIG, START_TIMEOUT_S, Feeder, _stop
-from harness.dds_io import loopback_config_xml
-from harness.node import node_binary
+from harness.tests.test_live import CONFIG, _stop
 from harness.tests.test_socketcan import Vcan, vcan  # noqa: F401 - the vcan0 fixture
 
 pytestmark = pytest.mark.vcan
@@ -46,49 +41,14 @@ steer_silence_ms = 300
 """
 
 
-def _start(tmp: Path, iface: str, domain: int) -> tuple[subprocess.Popen, Path]:
-    cfg = tmp / "health.ini"
-    cfg.write_text(HEALTH_CONFIG)
-    out = tmp / "live_out"
-    log = (tmp / "node.log").open("w")
-    env = dict(os.environ, CYCLONEDDS_URI=loopback_config_xml())
-    proc = subprocess.Popen([str(node_binary()), "--config", str(cfg), "--can", iface, "--domain", str(domain),
-                             "--dds-loopback", "--out", str(out)], stdout=log, stderr=subprocess.STDOUT, env=env)
+def _start(tmp: Path, iface: str, domain: int) -> tuple[subprocess.Popen[bytes], Path]:
+    proc, _cfg, out, _rec = start_node(tmp, iface, domain, HEALTH_CONFIG, record=False)
     return proc, out
 
 
-class StatusLog:
-    """Every /slam/status sample, with the wall time it arrived, from a reader of its own (deep history)."""
-
-    def __init__(self, peer: DdsPeer) -> None:
-        p = peer.participant
-        self.reader = DataReader(p, Topic(p, dt.TOPIC_STATUS, dt.Status), _qos(reliable=True, transient=True,
-                                                                                   depth=4096))
-        self.samples: list[Any] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self.samples += self.reader.take(256)
-            time.sleep(0.05)
-
-    def close(self) -> list[Any]:
-        self._stop.set()
-        self._thread.join(timeout=5)
-        self.samples += self.reader.take(4096)
-        return self.samples
-
-    def wait(self, pred, timeout_s: float, what: str) -> Any:  # noqa: ANN001
-        t0 = time.monotonic()
-        start = len(self.samples)
-        while time.monotonic() - t0 < timeout_s:
-            for s in self.samples[start:]:
-                if pred(s):
-                    return s
-            time.sleep(0.05)
-        raise AssertionError(f"no status with {what} within {timeout_s} s")
+def _status_log(peer: DdsPeer) -> ReaderLog:
+    """Every /slam/status sample, with its arrival time, from a reader of its own (deep history)."""
+    return ReaderLog(deep_reader(peer, dt.TOPIC_STATUS, dt.Status))
 
 
 def _t(s: Any) -> float:
@@ -107,10 +67,6 @@ def _clear_in(samples: list[Any], bit: int, t0: float, t1: float) -> bool:
     return any(not s.faults & bit for s in _window(samples, t0, t1))
 
 
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=30)
-
-
 def test_fault_bits_set_while_the_fault_holds_and_clear_after(vcan: Vcan, tmp_path: Path) -> None:  # noqa: F811
     run_dir = tmp_path / "sim"
     make_run(REPO_ROOT / "tracks" / "acceleration.csv", 2, run_dir)
@@ -124,7 +80,7 @@ def test_fault_bits_set_while_the_fault_holds_and_clear_after(vcan: Vcan, tmp_pa
 
     with DdsPeer(domain) as peer:
         proc, out = _start(tmp_path, vcan.iface, domain)
-        log = StatusLog(peer)
+        log = _status_log(peer)
         peer.wait_matched(timeout_s=START_TIMEOUT_S)
         feeder = Feeder(run_dir, vcan.iface, peer)
         t_sim0 = feeder.events[0][0]
@@ -138,9 +94,9 @@ def test_fault_bits_set_while_the_fault_holds_and_clear_after(vcan: Vcan, tmp_pa
         wall = lambda s: feeder.offset_s + (t_sim0 * 1e-6 + s)  # noqa: E731 - node clock at a second mark
         time.sleep(1.0)
         if vcan.admin:
-            _ip("link", "set", vcan.iface, "down")
+            ip("link", "set", vcan.iface, "down")
             down = log.wait(lambda s: s.faults & B.FAULT_CAN_DOWN, 20.0, "CAN_DOWN after ip link set down")
-            _ip("link", "set", vcan.iface, "up")
+            ip("link", "set", vcan.iface, "up")
             log.wait(lambda s: _t(s) > _t(down) and not s.faults & B.FAULT_CAN_DOWN, 20.0, "CAN_DOWN cleared after up")
         time.sleep(0.5)
         samples = log.close()
@@ -183,9 +139,11 @@ def _check_stats_match_status(stats: dict, last: Any) -> None:
     d = stats["dds"]
     for field, key in (("cones_samples", "samples"), ("cones_rejected_malformed", "rejected_malformed"),
                        ("cones_rejected_nonfinite", "rejected_nonfinite"), ("cones_rejected_range", "rejected_range"),
-                       ("cones_rejected_capacity", "rejected_capacity"), ("cones_rejected_frame_id", "rejected_frame_id"),
+                       ("cones_rejected_capacity", "rejected_capacity"),
+                       ("cones_rejected_frame_id", "rejected_frame_id"),
                        ("cones_rejected_too_old", "rejected_too_old"), ("cones_rejected_future", "rejected_future")):
-        assert d[key] >= getattr(last, field) and d[key] - getattr(last, field) <= 2, (key, d[key], getattr(last, field))
+        got = getattr(last, field)
+        assert d[key] >= got and d[key] - got <= 2, (key, d[key], got)
     assert d["rejected_nonfinite"] >= 1 and d["rejected_future"] >= 1
     assert stats["live"]["loop_slips"] >= last.loop_slips
     assert stats["can"]["rejected_length"] == last.can_rejected_length

@@ -71,8 +71,8 @@ static cs_tag_t votes_tag(const uint8_t votes[4]) {
 
 static uint32_t slot_capacity(const cs_slam_t *slam) {
     /* Equal at the default capacities, not in general (cs_config.h). */
-    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS
-                                          : (uint32_t)CS_MAX_LANDMARKS; /* NOLINT(bugprone-branch-clone) */
+    /* NOLINTNEXTLINE(bugprone-branch-clone) */
+    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS : (uint32_t)CS_MAX_LANDMARKS;
 }
 
 void cs_reloc_init(cs_slam_t *slam) {
