@@ -120,7 +120,7 @@ def test_fix_formats_c_and_applies_ruff_fixes(tmp_path: Path) -> None:
 
 
 def test_the_c_steps_are_off_until_switched_on(tmp_path: Path) -> None:
-    """CS_LINT_C=0 (the default until the tree is formatted) skips format and tidy, and says so."""
+    """CS_LINT_C=0 skips format and tidy, and says so."""
     root = make_tree(tmp_path, BAD_FORMAT_C)
     env = dict(os.environ, CS_LINT_ROOT=str(root), CS_BUILD_DIR=str(tmp_path / "build"), CS_LINT_C="0",
                CS_PYTHON=sys.executable)
