@@ -843,8 +843,8 @@ cs_status_t cs_dds_publish_pose(cs_dds_t *d, const cs_pose_estimate_t *e, const 
         m->twist.covariance[0] = twist->speed_var_m2ps2;
         m->twist.covariance[35] = twist->yaw_rate_var_rad2ps2;
     } else {
-        for (int i = 0; i < 6; i++) {
-            m->twist.covariance[i * 7] = CS_DDS_UNKNOWN_VAR;
+        for (size_t i = 0; i < 6; i++) {
+            m->twist.covariance[i * 7] = CS_DDS_UNKNOWN_VAR; /* the diagonal of the 6x6 */
         }
     }
     return write_msg(d, d->wr_pose, m, &d->counters.poses_published);
