@@ -31,8 +31,8 @@
 #define CS_FAULT_LOW_NEFF (1u << 7)           /* FastSLAM N_eff below low_neff_ratio x particles */
 #define CS_FAULT_DDS_WRITE (1u << 8)          /* a DDS write failed */
 #define CS_FAULT_CLOCK (1u << 9)              /* a cone stamp disagreed with the node clock or odometry */
-#define CS_FAULT_PERSIST \
-    (1u << 10) /* a checkpoint refused at start, a known map the pose was not found on, a failed write */
+/* PERSIST: a checkpoint refused at start, a known map the pose was not found on, a failed write. */
+#define CS_FAULT_PERSIST (1u << 10)
 #define CS_FAULT_CAN_DOWN (1u << 16)     /* the CAN interface is down, gone or its socket failed */
 #define CS_FAULT_WHEEL_SILENT (1u << 17) /* detail of CAN_SILENT: the wheel speeds */
 #define CS_FAULT_STEER_SILENT (1u << 18) /* detail of CAN_SILENT: the steering angle */

@@ -88,6 +88,7 @@ DEFAULT_PARAMS: dict[str, float] = {
     "obs_sigma_range_m": 0.1,
     "obs_sigma_bearing_rad": 0.1,
     "be_odom_var_scale": 1.0,
+    "be_heading_fix": 1.0,
     "be_huber_k": 2.0,
     "be_gyro_bias_sigma_radps": 1e-6,
     "be_curvature_sigma_radpm": 1e-6,
@@ -363,7 +364,10 @@ class Reference:
         self.u = odo[:, :2] / lens[:, None]
         sqrt_w = []
         for row in odo:
-            q = _motion_cov(p, row[3], row[4], row[5], row[6], row[7]) + np.diag([1e-6, 1e-6, 1e-8])
+            # With the heading fix (be_heading_fix, the default) the calibration's heading variance is
+            # not white noise of the stretch (cs_be_between_info leaves it out).
+            yaw_var = 0.0 if p["be_heading_fix"] else row[6]
+            q = _motion_cov(p, row[3], row[4], row[5], yaw_var, row[7]) + np.diag([1e-6, 1e-6, 1e-8])
             w = np.linalg.inv(q) / p["be_odom_var_scale"]
             w = 0.5 * (w + w.T)
             sqrt_w.append(np.linalg.cholesky(w).T)  # W = L L^T, whitened residual L^T e
