@@ -42,7 +42,10 @@ results="$root/out/vm-test"
 mkdir -p "$results"
 rm -f "$results/junit.xml" "$results/pytest.log"
 export CS_BUILD_DIR="$build"
-export CS_VM_CMD_TIMEOUT="${CS_VM_CMD_TIMEOUT:-600}"
+# The whole vcan suite takes ~11-12 min in the guest since the fault matrix (docs/reliability.md): the
+# command gets 1500 s and the VM (boot included) 1700 s.
+export CS_VM_CMD_TIMEOUT="${CS_VM_CMD_TIMEOUT:-1500}"
+export CS_VM_TIMEOUT="${CS_VM_TIMEOUT:-1700}"
 # Only the files that hold vcan tests are collected: importing the whole suite costs ~40 s on the
 # emulated CPU. The marker still does the selecting.
 user_paths=0
