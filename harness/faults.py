@@ -44,6 +44,15 @@ ConeEvent = tuple[int, int, list[Cone]]  # (t_rx us, capture stamp us, cones)
 OUR_IDS = (0x525, 0x523, 0x501)
 # Emulated CPUs are slow: generous limits for processes to come up and for DDS to match.
 START_TIMEOUT_S = 60.0
+# The live tests' node config: the stamp-age limit relaxed for emulated CPUs (a late feeder is not what
+# they measure), no real-time priority or mlock (the tests do not run with those capabilities).
+LIVE_TEST_CONFIG = """[dds]
+max_stamp_age_ms = 5000
+max_stamp_lead_ms = 1000
+[loop]
+rt_priority = 0
+mlock = false
+"""
 # A CAN frame whose time passed by more than this is dropped, not sent late: the kernel stamps it at send,
 # so a late burst would squeeze the odometry's time (wheel speeds integrated over too short a span) and
 # the map would judge the feeder, not the node. A dropped frame is a short silence the node must bridge.

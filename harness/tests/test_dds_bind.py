@@ -22,8 +22,8 @@ from pathlib import Path
 import pytest
 
 from harness.dds_io import unique_domain_id
+from harness.faults import LIVE_TEST_CONFIG as CONFIG
 from harness.node import REPO_ROOT, node_binary
-from harness.tests.test_live import CONFIG
 from harness.tests.test_socketcan import Vcan, vcan  # noqa: F401 - the vcan0 fixture
 
 pytestmark = pytest.mark.vcan

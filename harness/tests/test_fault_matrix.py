@@ -29,6 +29,7 @@ import pytest
 
 from harness import dds_types as dt
 from harness.dds_io import DdsPeer, unique_domain_id
+from harness.faults import LIVE_TEST_CONFIG as CONFIG
 from harness.faults import (
     START_TIMEOUT_S,
     BusLoad,
@@ -57,7 +58,6 @@ from harness.faults import (
 )
 from harness.node import REPO_ROOT, run_replay
 from harness.suite import make_run
-from harness.tests.test_live import CONFIG
 from harness.tests.test_socketcan import Vcan, vcan  # noqa: F401 - the vcan0 fixture
 from harness.track import load_eufs_csv
 

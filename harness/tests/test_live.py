@@ -25,6 +25,7 @@ import pytest
 from harness import bars
 from harness.dds_io import DdsPeer, loopback_config_xml, unique_domain_id
 from harness.faults import (
+    LIVE_TEST_CONFIG,
     START_TIMEOUT_S,
     Feeder,
     can_events,
@@ -40,18 +41,10 @@ from harness.track import load_eufs_csv
 
 pytestmark = pytest.mark.vcan
 
-# The node's stamp-age limit is relaxed for emulated CPUs (a late feeder is not what these tests measure).
-CONFIG = """[dds]
-max_stamp_age_ms = 5000
-max_stamp_lead_ms = 1000
-[loop]
-rt_priority = 0
-mlock = false
-"""
 
 
 def _start_node(tmp: Path, iface: str, domain: int, algorithm: str) -> tuple[subprocess.Popen[bytes], Path, Path, Path]:
-    return start_node(tmp, iface, domain, CONFIG, algorithm)
+    return start_node(tmp, iface, domain, LIVE_TEST_CONFIG, algorithm)
 
 
 def _stop(proc: subprocess.Popen[bytes], tmp: Path) -> str:
@@ -210,13 +203,13 @@ def test_an_early_exit_closes_everything(vcan: Vcan, tmp_path: Path, how: str) -
     cfg = tmp_path / "early.ini"
     record = tmp_path / "rec"
     if how == "start_map_missing":
-        cfg.write_text(CONFIG + f"[persist]\nstart_map = {tmp_path / 'no-such.map'}\n")
+        cfg.write_text(LIVE_TEST_CONFIG + f"[persist]\nstart_map = {tmp_path / 'no-such.map'}\n")
         want = 2
     else:
         blocker = tmp_path / "a-file"
         blocker.write_text("not a directory\n")
         record = blocker / "rec"  # mkdir fails: ENOTDIR
-        cfg.write_text(CONFIG)
+        cfg.write_text(LIVE_TEST_CONFIG)
         want = 3
     supp = tmp_path / "lsan.supp"
     supp.write_text("".join(f"leak:{f}\n" for f in LSAN_RUNTIME_KEEPS))

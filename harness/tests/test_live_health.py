@@ -26,10 +26,11 @@ import pytest
 
 from harness import dds_types as dt
 from harness.dds_io import DdsPeer, unique_domain_id
+from harness.faults import LIVE_TEST_CONFIG as CONFIG
 from harness.faults import START_TIMEOUT_S, Feeder, ReaderLog, deep_reader, ip, start_node
 from harness.node import REPO_ROOT
 from harness.suite import make_run
-from harness.tests.test_live import CONFIG, _stop
+from harness.tests.test_live import _stop
 from harness.tests.test_socketcan import Vcan, vcan  # noqa: F401 - the vcan0 fixture
 
 pytestmark = pytest.mark.vcan

@@ -602,9 +602,9 @@ def test_live_kill_and_resume(vcan: Vcan, tmp_path: Path) -> None:  # noqa: F811
     resumes (its log, stats.json persist), keeps every confirmed cone of the last checkpoint, raises no
     PERSIST, and ends cleanly."""
     from harness.dds_io import DdsPeer, unique_domain_id
+    from harness.faults import LIVE_TEST_CONFIG as CONFIG
     from harness.faults import START_TIMEOUT_S, Feeder
     from harness.suite import make_run
-    from harness.tests.test_live import CONFIG
 
     d = _out("live")
     ck = d / "ck"

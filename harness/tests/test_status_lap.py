@@ -16,28 +16,20 @@ from pathlib import Path
 import pytest
 
 from harness.dds_io import DdsPeer, unique_domain_id
-from harness.faults import START_TIMEOUT_S, Feeder, ReaderLog, start_node, stop_node
+from harness.faults import LIVE_TEST_CONFIG, START_TIMEOUT_S, Feeder, ReaderLog, start_node, stop_node
 from harness.node import REPO_ROOT
 from harness.suite import make_run
 from harness.tests.test_socketcan import Vcan, vcan  # noqa: F401 - the vcan0 fixture
 
 pytestmark = pytest.mark.vcan
 
-# As test_live.py: the stamp-age limit relaxed for emulated CPUs (a late feeder is not what this measures).
-CONFIG = """[dds]
-max_stamp_age_ms = 5000
-max_stamp_lead_ms = 1000
-[loop]
-rt_priority = 0
-mlock = false
-"""
 
 
 def test_status_lap_counts_the_lap_closure(vcan: Vcan, tmp_path: Path) -> None:  # noqa: F811
     run_dir = make_run(REPO_ROOT / "tracks" / "simple0.csv", 0, tmp_path / "sim", laps=2)
     domain = unique_domain_id("status_lap")
     with DdsPeer(domain) as peer:
-        proc, _cfg, out, _rec = start_node(tmp_path, vcan.iface, domain, CONFIG, record=False)
+        proc, _cfg, out, _rec = start_node(tmp_path, vcan.iface, domain, LIVE_TEST_CONFIG, record=False)
         peer.wait_matched(timeout_s=START_TIMEOUT_S)
         log = ReaderLog(peer.status_reader)
         feeder = Feeder(run_dir, vcan.iface, peer)
