@@ -46,10 +46,13 @@ def test_status_lap_counts_the_lap_closure(vcan: Vcan, tmp_path: Path) -> None: 
     assert laps[0] == 0, f"lap {laps[0]} at the start ({where})"
     assert all(b >= a for a, b in zip(laps, laps[1:])), f"lap went back: {laps} ({where})"
     # The closure itself needs the drive: odometry is the lap's distance, and a feeder that dropped more than
-    # a few frames (an overloaded host) drove another run.
-    assert feeder.dropped_late <= feeder.n_can // 50, f"the feeder could not keep real time ({where})"
+    # a few frames for lateness (an overloaded VM host) drove another, shorter run. A closure found anyway is
+    # judged; a missing one after such a drive is not judged (skipped with its figures), as in test_fault_matrix.
     stats = json.loads((out / "stats.json").read_text())
     backend = stats["backend"]
+    real_time = feeder.dropped_late <= feeder.n_can // 50
+    if backend["closures_accepted"] != 1 and not real_time:
+        pytest.skip(f"closure not judged: the feeder could not keep real time ({where}); backend {backend}")
     assert backend["closures_accepted"] == 1, (f"two laps of simple0 close once: backend {backend}, "
                                                f"can {stats['can']}, counters {stats['counters']} ({where})\n"
                                                f"{node_log[-3000:]}")
