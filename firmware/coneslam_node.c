@@ -17,7 +17,9 @@
  * written; 3 live for a CAN interface, DDS domain, recording or output directory that cannot be opened
  * and outputs that cannot be written at the end (cs_live.h).
  *
- * main only sequences: parse_args, load_config, then run_live or run_replay (start, core, run, finish).
+ * main only sequences: parse_args, load_config, then run_live or run_replay (start, core, run, finish); it
+ * places the node's one cs_node_state_t (the ~60 MiB core, its loop, checkpoint writer and start map,
+ * cs_node_state.h) and lends it to the mode that runs.
  */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
@@ -31,11 +33,9 @@
 #include "cs_live.h"
 #include "cs_mapfile.h"
 #include "cs_node_loop.h"
+#include "cs_node_state.h"
 #include "cs_outputs.h"
 #include "cs_replay.h"
-
-static cs_slam_t g_slam;
-static cs_node_loop_t g_loop;
 
 static void usage(FILE *f) {
     fprintf(f, "usage: coneslam-node [--config FILE] [live options]         run live on CAN + DDS\n"
@@ -76,7 +76,7 @@ static void usage(FILE *f) {
 }
 
 typedef struct {
-    cs_node_loop_t *loop;
+    cs_node_state_t *node; /* main's: the core and loop the replay feeds, the checkpoint writer, the start map */
     cs_outputs_t *out;
     cs_checkpoint_t *ckpt; /* NULL: no checkpoints */
     bool persist_fault;    /* a resume file was refused (until a checkpoint is written) */
@@ -95,7 +95,7 @@ typedef struct {
  * state, DDS validation, loop slips). Read-only: the map and poses do not depend on it. */
 static void replay_health(ctx_t *c, int64_t now_us) {
     cs_health_input_t in;
-    cs_node_loop_health(c->loop, now_us, &in);
+    cs_node_loop_health(&c->node->loop, now_us, &in);
     in.persist_fault = in.persist_fault || c->persist_fault;
     if (c->ckpt != NULL) {
         cs_checkpoint_stats_t cs;
@@ -116,7 +116,7 @@ static void on_can(void *vctx, const cs_replay_can_t *f) {
     if (f->stamp_us < c->skip_until_us) {
         return;
     }
-    cs_node_loop_can(c->loop, f->id, f->data, f->len, f->stamp_us);
+    cs_node_loop_can(&c->node->loop, f->id, f->data, f->len, f->stamp_us);
     replay_health(c, f->stamp_us);
 }
 
@@ -131,7 +131,7 @@ static void on_frame(void *vctx, const cs_frame_t *f, int64_t arrival_us) {
         (c->max_lead_us >= 0 && f->stamp_us - arrival_us > c->max_lead_us)) {
         c->clock_flags++;
     }
-    if (cs_node_loop_frame(c->loop, f)) {
+    if (cs_node_loop_frame(&c->node->loop, f)) {
         c->have_frame = true;
         c->frame_us = arrival_us;
     }
@@ -198,10 +198,6 @@ static void persist_stats_json(FILE *f, const void *vctx) {
     fprintf(f, ", \"saved\": %s, \"saved_cones\": %u, \"saved_bytes\": %zu},\n", p->saved ? "true" : "false",
             p->saved_cones, p->saved_bytes);
 }
-
-static cs_mapfile_t g_known; /* the map the node starts on (resume or --map) */
-static char g_filebuf[CS_MAPFILE_MAX_BYTES];
-static cs_checkpoint_t g_ckpt;
 
 /* Writes the map file of slam at stamp_us to path (atomically). */
 static bool save_map(const char *path, const cs_slam_t *slam, cs_time_us_t stamp_us, persist_info_t *pi) {
@@ -410,7 +406,7 @@ static int load_config(const args_t *a, cs_node_config_t *cfg) {
 /* ---- live ------------------------------------------------------------------------------------------ */
 
 /* The live options into the config, then the live node (cs_live.h) until a signal or the duration. */
-static int run_live(const args_t *a, cs_node_config_t *cfg) {
+static int run_live(const args_t *a, cs_node_config_t *cfg, cs_node_state_t *node) {
     if (a->can_if != NULL) {
         if (strlen(a->can_if) >= sizeof cfg->can_interface) {
             fprintf(stderr, "coneslam-node: --can '%s': interface name too long\n", a->can_if);
@@ -437,7 +433,7 @@ static int run_live(const args_t *a, cs_node_config_t *cfg) {
         cfg->use_yaw_rate = a->use_yaw;
     }
     cs_live_opts_t lo = {a->out_dir, a->config_path, a->dds_loopback, a->duration_s};
-    return cs_live_run(cfg, &lo);
+    return cs_live_run(node, cfg, &lo);
 }
 
 /* ---- replay: the start ------------------------------------------------------------------------------ */
@@ -445,7 +441,7 @@ static int run_live(const args_t *a, cs_node_config_t *cfg) {
 /* Where the replay's filter starts and, with a known map, how it is given to the core. */
 typedef struct {
     cs_pose_t start; /* the filter's start pose */
-    bool have_known; /* g_known holds a map to start on */
+    bool have_known; /* the node's known map holds a map to start on */
     bool keep_mapping;
     cs_pose_t hint;
     double age_s;
@@ -456,8 +452,10 @@ typedef struct {
  * clean (with the persistence fault raised). */
 static void start_from_resume(const args_t *a, ctx_t *ctx, persist_info_t *pi, replay_start_t *s) {
     static char msg[8800];
+    cs_mapfile_t *known = &ctx->node->known;
     pi->start_file = a->resume_path;
-    cs_resume_t r = cs_checkpoint_read(a->resume_path, true, g_filebuf, sizeof g_filebuf, &g_known, msg, sizeof msg);
+    cs_resume_t r = cs_checkpoint_read(a->resume_path, true, ctx->node->filebuf, sizeof ctx->node->filebuf, known, msg,
+                                       sizeof msg);
     if (r != CS_RESUME_OK) {
         fprintf(stderr, "coneslam-node: resume: %s; starting clean\n", msg);
         ctx->persist_fault = true;
@@ -465,24 +463,25 @@ static void start_from_resume(const args_t *a, ctx_t *ctx, persist_info_t *pi, r
         return;
     }
     s->have_known = true;
-    s->hint = g_known.have_pose ? g_known.pose : s->start;
-    if (!g_known.have_pose) s->rules.hint_radius_m = -1.0;
+    s->hint = known->have_pose ? known->pose : s->start;
+    if (!known->have_pose) s->rules.hint_radius_m = -1.0;
     s->age_s = a->resume_skip_s;
-    s->keep_mapping = g_known.mode != CS_MODE_LOCALISING;
+    s->keep_mapping = known->mode != CS_MODE_LOCALISING;
     /* What the checkpoint holds is done: the inputs after its stamp (and the restart's gap) follow. */
-    ctx->skip_until_us = g_known.stamp_us + 1 + (int64_t)(a->resume_skip_s * 1e6);
+    ctx->skip_until_us = known->stamp_us + 1 + (int64_t)(a->resume_skip_s * 1e6);
     pi->start = "resume";
-    fprintf(stderr, "coneslam-node: resuming from %s (mode %s, %u closures)\n", msg, cs_mode_name(g_known.mode),
-            g_known.closures);
+    fprintf(stderr, "coneslam-node: resuming from %s (mode %s, %u closures)\n", msg, cs_mode_name(known->mode),
+            known->closures);
 }
 
 /* --map / [persist] start_map: a map file or a track CSV. false when it cannot be read (exit 3). */
-static bool start_from_map(const cs_node_config_t *cfg, const cs_replay_t *replay, persist_info_t *pi,
-                           replay_start_t *s) {
+static bool start_from_map(cs_node_state_t *node, const cs_node_config_t *cfg, const cs_replay_t *replay,
+                           persist_info_t *pi, replay_start_t *s) {
     cs_mapfile_error_t e;
+    cs_mapfile_t *known = &node->known;
     pi->start_file = cfg->start_map;
-    if (cs_mapfile_read_file(cfg->start_map, g_filebuf, sizeof g_filebuf, true, cfg->start_map_cone_var_m2, &g_known,
-                             &e) != CS_MAPFILE_OK) {
+    if (cs_mapfile_read_file(cfg->start_map, node->filebuf, sizeof node->filebuf, true, cfg->start_map_cone_var_m2,
+                             known, &e) != CS_MAPFILE_OK) {
         fprintf(stderr, "coneslam-node: start map %s: %s (%s)\n", cfg->start_map, e.msg,
                 cs_mapfile_status_str(e.status));
         return false;
@@ -492,8 +491,8 @@ static bool start_from_map(const cs_node_config_t *cfg, const cs_replay_t *repla
     /* The run's own start (its track.csv) is where the car stands; else the map's. */
     if (replay->have_start) {
         s->hint = replay->start;
-    } else if (g_known.have_pose) {
-        s->hint = g_known.pose;
+    } else if (known->have_pose) {
+        s->hint = known->pose;
     } else {
         s->rules.hint_radius_m = -1.0;
         s->rules.hint_yaw_rad = 4.0;
@@ -516,7 +515,7 @@ static bool choose_start(const args_t *a, const cs_node_config_t *cfg, const cs_
     pi->save_map = cfg->save_map[0] ? cfg->save_map : NULL;
     if (a->resume_path != NULL) {
         start_from_resume(a, ctx, pi, s);
-    } else if (cfg->start_map[0] != '\0' && !start_from_map(cfg, replay, pi, s)) {
+    } else if (cfg->start_map[0] != '\0' && !start_from_map(ctx->node, cfg, replay, pi, s)) {
         return false;
     }
     if (s->have_known) {
@@ -531,8 +530,10 @@ static bool choose_start(const args_t *a, const cs_node_config_t *cfg, const cs_
  * the run clean; a start map it refuses ends it. GO_ON, or exit status 2 (core init) or 3 (map refused). */
 static int init_core(const args_t *a, const cs_node_config_t *cfg, const replay_start_t *s, ctx_t *ctx,
                      persist_info_t *pi) {
+    cs_node_state_t *node = ctx->node;
     bool use_yaw_rate = a->yaw_flag ? a->use_yaw : cfg->use_yaw_rate;
-    cs_status_t st = cs_node_loop_init(&g_loop, &g_slam, cfg->algorithm, &cfg->slam, s->start, cfg->seed, use_yaw_rate);
+    cs_status_t st = cs_node_loop_init(&node->loop, &node->slam, cfg->algorithm, &cfg->slam, s->start, cfg->seed,
+                                       use_yaw_rate);
     if (st != CS_OK) {
         fprintf(stderr, "coneslam-node: core init failed: %s\n", cs_status_str(st));
         return 2;
@@ -540,10 +541,10 @@ static int init_core(const args_t *a, const cs_node_config_t *cfg, const replay_
     if (!s->have_known) {
         return GO_ON;
     }
-    cs_known_map_t km = cs_resume_known_map(&g_known, s->hint, s->age_s, &s->rules, s->keep_mapping);
-    st = cs_persist_load_map(&g_slam, &km);
+    cs_known_map_t km = cs_resume_known_map(&node->known, s->hint, s->age_s, &s->rules, s->keep_mapping);
+    st = cs_persist_load_map(&node->slam, &km);
     pi->load_status = (int)st;
-    pi->start_cones = g_known.n_cones;
+    pi->start_cones = node->known.n_cones;
     if (st == CS_OK) {
         fprintf(stderr, "coneslam-node: known map: %u cones, pose hint (%.2f, %.2f, %.2f) within %.1f m, %.2f rad%s\n",
                 km.n_cones, s->hint.x_m, s->hint.y_m, s->hint.yaw_rad, km.hint_radius_m, km.hint_yaw_rad,
@@ -559,33 +560,34 @@ static int init_core(const args_t *a, const cs_node_config_t *cfg, const replay_
     fprintf(stderr, "coneslam-node: resume: the core refused the checkpoint's map (%s)%s; starting clean\n",
             cs_status_str(st), no_load);
     ctx->persist_fault = true;
-    st = cs_node_loop_init(&g_loop, &g_slam, cfg->algorithm, &cfg->slam, s->start, cfg->seed, use_yaw_rate);
+    st = cs_node_loop_init(&node->loop, &node->slam, cfg->algorithm, &cfg->slam, s->start, cfg->seed, use_yaw_rate);
     return st == CS_OK ? GO_ON : 2;
 }
 
 /* ---- replay: the end ----------------------------------------------------------------------------------- */
 
-static void print_summary(const char *algo) {
-    const cs_counters_t *c = cs_slam_counters(&g_slam);
+static void print_summary(const cs_node_state_t *node, const char *algo) {
+    const cs_counters_t *c = cs_slam_counters(&node->slam);
     fprintf(stderr,
             "coneslam-node: %s: %llu frames (%llu rejected), %llu odometry samples, map %u cones; update latency "
             "median %.0f us, p99 %.0f us, max %.0f us\n",
-            algo, (unsigned long long)c->frames_accepted, (unsigned long long)g_loop.frames_rejected,
-            (unsigned long long)c->odom_accepted, cs_slam_map_count(&g_slam),
-            cs_latency_quantile_us(&g_loop.frame_latency, 0.5), cs_latency_quantile_us(&g_loop.frame_latency, 0.99),
-            cs_latency_max_us(&g_loop.frame_latency));
+            algo, (unsigned long long)c->frames_accepted, (unsigned long long)node->loop.frames_rejected,
+            (unsigned long long)c->odom_accepted, cs_slam_map_count(&node->slam),
+            cs_latency_quantile_us(&node->loop.frame_latency, 0.5),
+            cs_latency_quantile_us(&node->loop.frame_latency, 0.99), cs_latency_max_us(&node->loop.frame_latency));
 }
 
 /* The input is over: finish the back-end, the checkpoints, the map file, map.csv and stats.json; the exit
  * status (3 when an output failed or the run directory gave no odometry or no frame). */
 static int finish_replay(const args_t *a, const cs_node_config_t *cfg, const cs_replay_t *replay, ctx_t *ctx,
                          persist_info_t *pi, bool persist_used) {
+    cs_node_state_t *node = ctx->node;
     /* A back-end solve still in its slices ends and is adopted, so the final map is the one the next frames
      * would have had (events.csv gets its adoption at the last frame's stamp). */
-    if (cs_slam_finish(&g_slam) == CS_OK && ctx->have_last_frame) {
-        cs_outputs_backend(ctx->out, &g_slam, ctx->last_frame_stamp_us);
+    if (cs_slam_finish(&node->slam) == CS_OK && ctx->have_last_frame) {
+        cs_outputs_backend(ctx->out, &node->slam, ctx->last_frame_stamp_us);
         if (ctx->ckpt != NULL) {
-            (void)cs_checkpoint_frame(ctx->ckpt, &g_slam, ctx->last_frame_stamp_us); /* its adoption's checkpoint */
+            (void)cs_checkpoint_frame(ctx->ckpt, &node->slam, ctx->last_frame_stamp_us); /* its adoption's checkpoint */
         }
     }
     if (ctx->ckpt != NULL) {
@@ -593,22 +595,22 @@ static int finish_replay(const args_t *a, const cs_node_config_t *cfg, const cs_
     }
     bool saved_ok = true;
     if (cfg->save_map[0] != '\0') {
-        saved_ok = save_map(cfg->save_map, &g_slam, ctx->have_last_frame ? ctx->last_frame_stamp_us : 0, pi);
+        saved_ok = save_map(cfg->save_map, &node->slam, ctx->have_last_frame ? ctx->last_frame_stamp_us : 0, pi);
     }
     const char *algo = cfg->algorithm == CS_ALGO_EKF ? "ekf" : "fastslam2";
     cs_outputs_extra_t extra = {&replay->counters, &ctx->health, persist_used ? persist_stats_json : NULL, pi};
     char err[4200];
-    bool ok = cs_outputs_finish(ctx->out, a->out_dir, &g_loop, &extra, algo, cfg->seed, err, sizeof err);
+    bool ok = cs_outputs_finish(ctx->out, a->out_dir, &node->loop, &extra, algo, cfg->seed, err, sizeof err);
     if (!ok) {
         fprintf(stderr, "coneslam-node: %s\n", err);
     }
-    print_summary(algo);
-    if (ok && g_loop.can.counters.samples == 0) {
+    print_summary(node, algo);
+    if (ok && node->loop.can.counters.samples == 0) {
         fprintf(stderr, "coneslam-node: unusable run directory: no odometry could be decoded from %s/can.log\n",
                 a->replay_dir);
         return 3;
     }
-    if (ok && cs_slam_counters(&g_slam)->frames_accepted == 0) {
+    if (ok && cs_slam_counters(&node->slam)->frames_accepted == 0) {
         fprintf(stderr, "coneslam-node: unusable run directory: no perception frame could be processed\n");
         return 3;
     }
@@ -619,12 +621,13 @@ static int finish_replay(const args_t *a, const cs_node_config_t *cfg, const cs_
 
 /* Replays a run directory through the loop into the outputs. One cleanup path: the outputs (when the run
  * ended before cs_outputs_finish) and the loaded run. */
-static int run_replay(const args_t *a, cs_node_config_t *cfg) {
+static int run_replay(const args_t *a, cs_node_config_t *cfg, cs_node_state_t *node) {
     static cs_replay_t replay;
     static ctx_t ctx;
     static persist_info_t pi;
     static cs_outputs_t out;
     char err[4200];
+    ctx.node = node;
     replay.log = stderr;
     if (!cs_replay_load(&replay, a->replay_dir, &cfg->slam, err, sizeof err)) {
         fprintf(stderr, "coneslam-node: unusable run directory: %s\n", err);
@@ -645,22 +648,21 @@ static int run_replay(const args_t *a, cs_node_config_t *cfg) {
         fprintf(stderr, "coneslam-node: %s\n", err);
         goto done;
     }
-    ctx.loop = &g_loop;
     ctx.out = &out;
-    g_loop.on_frame = frame_hook;
-    g_loop.hook_ctx = &ctx;
+    node->loop.on_frame = frame_hook;
+    node->loop.hook_ctx = &ctx;
     if ((rc = init_core(a, cfg, &start, &ctx, &pi)) != GO_ON) {
         goto done;
     }
     rc = 3;
     if (a->ckpt_dir != NULL) {
         char cerr[512];
-        if (!cs_checkpoint_open(&g_ckpt, cfg->checkpoint_dir, cfg->checkpoint_period_s, cerr, sizeof cerr)) {
+        if (!cs_checkpoint_open(&node->ckpt, cfg->checkpoint_dir, cfg->checkpoint_period_s, cerr, sizeof cerr)) {
             fprintf(stderr, "coneslam-node: %s\n", cerr);
             goto done;
         }
-        ctx.ckpt = &g_ckpt;
-        pi.ckpt = &g_ckpt;
+        ctx.ckpt = &node->ckpt;
+        pi.ckpt = &node->ckpt;
     }
     ctx.max_age_us = (int64_t)cfg->max_stamp_age_ms * 1000;
     ctx.max_lead_us = (int64_t)cfg->max_stamp_lead_ms * 1000;
@@ -678,6 +680,7 @@ done:
 
 int main(int argc, char **argv) {
     static cs_node_config_t cfg;
+    static cs_node_state_t node; /* the one core (and loop, checkpoint writer, start map) of either mode */
     args_t a;
     int rc = parse_args(argc, argv, &a);
     if (rc == GO_ON) {
@@ -686,5 +689,5 @@ int main(int argc, char **argv) {
     if (rc != GO_ON) {
         return rc;
     }
-    return a.replay_dir == NULL ? run_live(&a, &cfg) : run_replay(&a, &cfg);
+    return a.replay_dir == NULL ? run_live(&a, &cfg, &node) : run_replay(&a, &cfg, &node);
 }

@@ -232,15 +232,12 @@ static int64_t node_stamp_us(const node_clock_t *c, int64_t stamp_rt_us, int64_t
 
 /* ---- the loop ----------------------------------------------------------------------------------- */
 
-static cs_slam_t g_slam;
-static cs_node_loop_t g_loop;
+/* Live mode's own: the adapters and their buffers. The core, loop, checkpoint writer and start map are
+ * the caller's (live_t's node, cs_node_state.h), shared with replay mode. */
 static cs_dds_t g_dds;
 static cs_socketcan_t g_can;
 static cs_cone_obs_t g_cones[CS_DDS_MAX_CONES_IN];
 static cs_map_change_t g_changes[MAX_CHANGES];
-static cs_checkpoint_t g_ckpt;
-static cs_mapfile_t g_known; /* the map the node starts on (a checkpoint or start_map) */
-static char g_filebuf[CS_MAPFILE_MAX_BYTES];
 
 typedef struct {
     int64_t period_us;
@@ -265,6 +262,7 @@ static bool due(rate_t *r, int64_t now) {
 
 /* Everything the loop carries from cycle to cycle. */
 typedef struct {
+    cs_node_state_t *node; /* the caller's: core, loop, checkpoint writer, start map */
     const cs_node_config_t *cfg;
     const char *algo;
     recorder_t rec;
@@ -311,7 +309,7 @@ static void frame_hook(void *ctx, const cs_node_loop_t *loop, cs_time_us_t stamp
     L->have_last_frame = true;
     L->last_frame_stamp_us = stamp_us;
     if (L->have_ckpt) {
-        (void)cs_checkpoint_frame(&g_ckpt, loop->slam, stamp_us); /* a snapshot; the write is the writer's */
+        (void)cs_checkpoint_frame(&L->node->ckpt, loop->slam, stamp_us); /* a snapshot; the write is the writer's */
     }
 }
 
@@ -329,7 +327,7 @@ static void live_inputs(live_t *L) {
         }
         rx.stamp_us = node_stamp_us(&L->clock, rx.stamp_us, now);
         record_can(&L->rec, &rx);
-        cs_node_loop_can(&g_loop, rx.id, rx.data, rx.len, rx.stamp_us);
+        cs_node_loop_can(&L->node->loop, rx.id, rx.data, rx.len, rx.stamp_us);
         L->last_can_stamp = rx.stamp_us;
     }
     cs_dds_drain_fd(&g_dds);
@@ -342,7 +340,7 @@ static void live_inputs(live_t *L) {
         if (t == CS_DDS_FRAME) {
             f.stamp_us = node_stamp_us(&L->clock, f.stamp_us, now);
             record_frame(&L->rec, &f, L->last_can_stamp);
-            if (cs_node_loop_frame(&g_loop, &f)) {
+            if (cs_node_loop_frame(&L->node->loop, &f)) {
                 L->have_frame = true;
                 L->frame_us = node_now_us(&L->clock);
             }
@@ -380,7 +378,7 @@ static uint32_t live_health(live_t *L) {
     }
     int64_t now = node_now_us(&L->clock);
     cs_health_input_t in;
-    cs_node_loop_health(&g_loop, now, &in);
+    cs_node_loop_health(&L->node->loop, now, &in);
     in.can_down = can_fault != 0;
     in.have_frame = L->have_frame;
     in.frame_us = L->frame_us;
@@ -397,7 +395,7 @@ static uint32_t live_health(live_t *L) {
     in.persist_fault = in.persist_fault || L->persist_fault;
     if (L->have_ckpt) {
         cs_checkpoint_stats_t cs;
-        cs_checkpoint_stats(&g_ckpt, &cs);
+        cs_checkpoint_stats(&L->node->ckpt, &cs);
         if (cs.written > 0 && !cs.last_failed) {
             L->persist_fault = false;
         }
@@ -415,28 +413,28 @@ static uint32_t live_health(live_t *L) {
 static void live_status(live_t *L, int64_t now_rt, uint32_t faults) {
     cs_dds_status_t s;
     memset(&s, 0, sizeof s);
-    cs_dds_status_fill(&s, &g_slam, cs_dds_counters(&g_dds));
+    cs_dds_status_fill(&s, &L->node->slam, cs_dds_counters(&g_dds));
     s.stamp_us = now_rt;
     /* RELOCALISING (a known map, the pose not found yet) is not MAPPING: nothing is mapped or fused. */
     s.mode = s.backend_mode == CS_MODE_LOCALISING     ? CS_DDS_MODE_LOCALISATION
              : s.backend_mode == CS_MODE_RELOCALISING ? CS_DDS_MODE_RELOCALISATION
                                                       : CS_DDS_MODE_MAPPING;
     s.algorithm = L->algo;
-    s.latency_count = g_loop.frame_latency.count;
-    s.latency_median_us = (uint32_t)cs_latency_quantile_us(&g_loop.frame_latency, 0.5);
-    s.latency_p99_us = (uint32_t)cs_latency_quantile_us(&g_loop.frame_latency, 0.99);
-    s.latency_max_us = (uint32_t)cs_latency_max_us(&g_loop.frame_latency);
+    s.latency_count = L->node->loop.frame_latency.count;
+    s.latency_median_us = (uint32_t)cs_latency_quantile_us(&L->node->loop.frame_latency, 0.5);
+    s.latency_p99_us = (uint32_t)cs_latency_quantile_us(&L->node->loop.frame_latency, 0.99);
+    s.latency_max_us = (uint32_t)cs_latency_max_us(&L->node->loop.frame_latency);
     s.loop_slips = L->slips;
     s.loop_max_cycle_us = (uint32_t)L->max_cycle_us;
-    const cs_can_counters_t *cc = &g_loop.can.counters;
+    const cs_can_counters_t *cc = &L->node->loop.can.counters;
     s.can_frames = cc->frames;
     s.can_odom_samples = cc->samples;
     s.can_ignored_id = cc->ignored_id;
     s.can_rejected_length = cc->rejected_length;
     s.can_rejected_range = cc->rejected_range;
     s.can_rejected_unpack = cc->rejected_unpack;
-    s.odom_rejected = g_loop.odom_rejected;
-    s.cones_rejected_core = g_loop.frames_rejected;
+    s.odom_rejected = L->node->loop.odom_rejected;
+    s.cones_rejected_core = L->node->loop.frames_rejected;
     s.faults = faults;
     L->publish_errors += cs_dds_publish_status(&g_dds, &s) != CS_OK; /* DDS_WRITE from the next cycle on */
 }
@@ -453,7 +451,7 @@ static void live_publish(live_t *L, uint32_t faults) {
     int64_t now_rt = realtime_us();
     if (due(&L->r_pose, now)) {
         cs_pose_estimate_t e;
-        if (cs_slam_get_pose_predicted(&g_slam, &e) == CS_OK) {
+        if (cs_slam_get_pose_predicted(&L->node->slam, &e) == CS_OK) {
             e.stamp_us += L->clock.step_us; /* the node's clock back onto CLOCK_REALTIME */
             L->publish_errors += cs_dds_publish_pose(&g_dds, &e, NULL) != CS_OK;
         }
@@ -462,7 +460,8 @@ static void live_publish(live_t *L, uint32_t faults) {
      * every change now rather than at the next period. */
     cs_backend_status_t be;
     bool replaced = false;
-    if (cs_slam_backend_status(&g_slam, &be) == CS_OK && (be.mode != L->be_mode || be.adoptions != L->be_adoptions)) {
+    if (cs_slam_backend_status(&L->node->slam, &be) == CS_OK &&
+        (be.mode != L->be_mode || be.adoptions != L->be_adoptions)) {
         replaced = true;
         L->be_mode = be.mode;
         L->be_adoptions = be.adoptions;
@@ -472,12 +471,12 @@ static void live_publish(live_t *L, uint32_t faults) {
         L->updates_stamp_us = now_rt;
         /* CS_NODE_CHANGE_CALLS calls hand on all there can be, so false is the core refusing the drain
          * (ARG/STATE): counted with the failed publishes (DDS_WRITE), not dropped. */
-        L->publish_errors += !cs_node_loop_changes(&g_loop, g_changes, MAX_CHANGES, CS_NODE_CHANGE_CALLS(MAX_CHANGES),
-                                                   publish_changes, L);
+        L->publish_errors += !cs_node_loop_changes(&L->node->loop, g_changes, MAX_CHANGES,
+                                                   CS_NODE_CHANGE_CALLS(MAX_CHANGES), publish_changes, L);
     }
     if (due(&L->r_map, now) || replaced) {
         L->map_republished += replaced;
-        L->publish_errors += cs_dds_publish_map(&g_dds, &g_slam, now_rt) != CS_OK;
+        L->publish_errors += cs_dds_publish_map(&g_dds, &L->node->slam, now_rt) != CS_OK;
     }
     if (due(&L->r_status, now)) {
         live_status(L, now_rt, faults);
@@ -499,7 +498,7 @@ static void live_stats_json(FILE *f, const void *ctx) {
             ", \"rejected_core\": %llu, \"no_data\": %llu, \"take_errors\": %llu, \"maps_published\": %llu, "
             "\"updates_published\": %llu, \"poses_published\": %llu, \"statuses_published\": %llu, "
             "\"writes_failed\": %llu, \"map_truncated\": %llu},\n",
-            (unsigned long long)g_loop.frames_rejected, (unsigned long long)d->no_data,
+            (unsigned long long)L->node->loop.frames_rejected, (unsigned long long)d->no_data,
             (unsigned long long)d->take_errors, (unsigned long long)d->maps_published,
             (unsigned long long)d->updates_published, (unsigned long long)d->poses_published,
             (unsigned long long)d->statuses_published, (unsigned long long)d->writes_failed,
@@ -522,7 +521,7 @@ static void live_stats_json(FILE *f, const void *ctx) {
     fprintf(f, "\"clock\": {\"steps\": %llu, \"step_us\": %lld, \"max_step_us\": %lld}},\n",
             (unsigned long long)L->clock.steps, (long long)L->clock.step_us, (long long)L->clock.max_step_us);
     cs_checkpoint_stats_t c;
-    cs_checkpoint_stats(&g_ckpt, &c);
+    cs_checkpoint_stats(&L->node->ckpt, &c);
     fprintf(f,
             "  \"persist\": {\"start\": \"%s\", \"load_status\": %d, \"start_cones\": %u, \"resume_age_s\": %.3f, "
             "\"refused\": %s, \"checkpoints\": {\"enabled\": %s, \"snapshots\": %llu, \"superseded\": %llu, "
@@ -630,7 +629,7 @@ static int live_open_outputs(live_t *L, const cs_live_opts_t *opts) {
 static void live_close(live_t *L) {
     recorder_close(&L->rec);
     if (L->have_ckpt) {
-        cs_checkpoint_close(&g_ckpt); /* the waiting snapshot is written first */
+        cs_checkpoint_close(&L->node->ckpt); /* the waiting snapshot is written first */
         L->have_ckpt = false;
     }
     if (L->have_dds) {
@@ -659,18 +658,20 @@ static void live_cycle_timing(live_t *L, int64_t cycle_start, int64_t period_us)
 static int live_start_map(live_t *L, const cs_node_config_t *cfg, cs_known_map_t *km, cs_pose_t *start) {
     cs_resume_rules_t rules = {cfg->start_map_hint_radius_m, cfg->start_map_hint_yaw_rad, cfg->resume_max_speed_mps,
                                cfg->resume_max_yaw_rate_radps};
+    cs_mapfile_t *known = &L->node->known;
     L->start = "none";
     L->load_status = 1;
     if (cfg->checkpoint && cfg->resume_max_age_s > 0.0) {
         static char path[4200], msg[9000];
         snprintf(path, sizeof path, "%s/%s", cfg->checkpoint_dir, CS_CHECKPOINT_NAME);
-        cs_resume_t r = cs_checkpoint_read(path, true, g_filebuf, sizeof g_filebuf, &g_known, msg, sizeof msg);
+        cs_resume_t r = cs_checkpoint_read(path, true, L->node->filebuf, sizeof L->node->filebuf, known, msg,
+                                           sizeof msg);
         if (r == CS_RESUME_BAD) {
             fprintf(stderr, "coneslam-node: resume: %s; starting clean\n", msg);
             L->persist_fault = true;
             L->refused = true;
         } else if (r == CS_RESUME_OK) {
-            double age_s = (double)(realtime_us() - g_known.stamp_us) * 1e-6;
+            double age_s = (double)(realtime_us() - known->stamp_us) * 1e-6;
             L->resume_age_s = age_s;
             if (age_s > cfg->resume_max_age_s || age_s < -1.0) {
                 fprintf(stderr,
@@ -678,33 +679,33 @@ static int live_start_map(live_t *L, const cs_node_config_t *cfg, cs_known_map_t
                         "not resumed, starting clean\n",
                         path, age_s, cfg->resume_max_age_s);
             } else {
-                cs_pose_t hint = g_known.have_pose ? g_known.pose : *start;
-                if (!g_known.have_pose) rules.hint_radius_m = -1.0;
-                *km = cs_resume_known_map(&g_known, hint, age_s, &rules, g_known.mode != CS_MODE_LOCALISING);
+                cs_pose_t hint = known->have_pose ? known->pose : *start;
+                if (!known->have_pose) rules.hint_radius_m = -1.0;
+                *km = cs_resume_known_map(known, hint, age_s, &rules, known->mode != CS_MODE_LOCALISING);
                 *start = hint;
                 L->start = "resume";
                 fprintf(stderr, "coneslam-node: resuming from %s, %.1f s old (mode %s, %u closures)\n", msg, age_s,
-                        cs_mode_name(g_known.mode), g_known.closures);
+                        cs_mode_name(known->mode), known->closures);
                 return 0;
             }
         }
     }
     if (cfg->start_map[0] != '\0') {
         cs_mapfile_error_t e;
-        if (cs_mapfile_read_file(cfg->start_map, g_filebuf, sizeof g_filebuf, true, cfg->start_map_cone_var_m2,
-                                 &g_known, &e) != CS_MAPFILE_OK) {
+        if (cs_mapfile_read_file(cfg->start_map, L->node->filebuf, sizeof L->node->filebuf, true,
+                                 cfg->start_map_cone_var_m2, known, &e) != CS_MAPFILE_OK) {
             fprintf(stderr, "coneslam-node: start map %s: %s (%s)\n", cfg->start_map, e.msg,
                     cs_mapfile_status_str(e.status));
             return 2;
         }
         cs_pose_t hint = *start;
-        if (g_known.have_pose) {
-            hint = g_known.pose;
+        if (known->have_pose) {
+            hint = known->pose;
         } else {
             rules.hint_radius_m = -1.0;
             rules.hint_yaw_rad = 4.0;
         }
-        *km = cs_resume_known_map(&g_known, hint, 0.0, &rules, cfg->start_map_keep_mapping);
+        *km = cs_resume_known_map(known, hint, 0.0, &rules, cfg->start_map_keep_mapping);
         *start = hint;
         L->start = "map";
     }
@@ -716,8 +717,8 @@ static int live_start_map(live_t *L, const cs_node_config_t *cfg, cs_known_map_t
 static int live_start_core(live_t *L, const cs_node_config_t *cfg) {
     cs_health_config_t hc = cs_node_health_config(cfg);
     cs_health_init(&L->health, &hc);
-    g_loop.on_frame = frame_hook;
-    g_loop.hook_ctx = L;
+    L->node->loop.on_frame = frame_hook;
+    L->node->loop.hook_ctx = L;
     cs_pose_t start = {0.0, 0.0, 0.0};
     cs_known_map_t km;
     memset(&km, 0, sizeof km);
@@ -725,7 +726,7 @@ static int live_start_core(live_t *L, const cs_node_config_t *cfg) {
     if (mrc != 0) {
         return mrc;
     }
-    cs_status_t st = cs_node_loop_init(&g_loop, &g_slam, cfg->algorithm, &cfg->slam, start, cfg->seed,
+    cs_status_t st = cs_node_loop_init(&L->node->loop, &L->node->slam, cfg->algorithm, &cfg->slam, start, cfg->seed,
                                        cfg->use_yaw_rate);
     if (st != CS_OK) {
         fprintf(stderr, "coneslam-node: core init failed: %s\n", cs_status_str(st));
@@ -734,7 +735,7 @@ static int live_start_core(live_t *L, const cs_node_config_t *cfg) {
     if (km.cones == NULL) {
         return 0;
     }
-    st = cs_persist_load_map(&g_slam, &km);
+    st = cs_persist_load_map(&L->node->slam, &km);
     L->load_status = (int)st;
     L->start_cones = km.n_cones;
     if (st == CS_OK) {
@@ -746,7 +747,8 @@ static int live_start_core(live_t *L, const cs_node_config_t *cfg) {
     fprintf(stderr, "coneslam-node: the core refused the %s map (%s)%s; starting clean\n", L->start, cs_status_str(st),
             st == CS_E_STATE ? " [this build has no cs_slam_load_map]" : "");
     L->persist_fault = true;
-    return cs_node_loop_init(&g_loop, &g_slam, cfg->algorithm, &cfg->slam, start, cfg->seed, cfg->use_yaw_rate) == CS_OK
+    return cs_node_loop_init(&L->node->loop, &L->node->slam, cfg->algorithm, &cfg->slam, start, cfg->seed,
+                             cfg->use_yaw_rate) == CS_OK
                ? 0
                : 2;
 }
@@ -758,7 +760,7 @@ static void live_start_checkpoints(live_t *L, const cs_node_config_t *cfg) {
     if (!cfg->checkpoint) {
         return;
     }
-    if (cs_checkpoint_open(&g_ckpt, cfg->checkpoint_dir, cfg->checkpoint_period_s, err, sizeof err)) {
+    if (cs_checkpoint_open(&L->node->ckpt, cfg->checkpoint_dir, cfg->checkpoint_period_s, err, sizeof err)) {
         L->have_ckpt = true;
     } else {
         fprintf(stderr, "coneslam-node: warning: %s: running without checkpoints\n", err);
@@ -809,19 +811,19 @@ static int live_finish(live_t *L, const cs_node_config_t *cfg, const cs_live_opt
     fprintf(stderr,
             "coneslam-node: stopping: %llu frames, map %u cones, %llu loop slips (max cycle %lld us), "
             "faults 0x%05X (ever set: 0x%05X)\n",
-            (unsigned long long)g_loop.frame_latency.count, cs_slam_map_count(&g_slam), (unsigned long long)L->slips,
-            (long long)L->max_cycle_us, L->health.faults, L->health.seen);
+            (unsigned long long)L->node->loop.frame_latency.count, cs_slam_map_count(&L->node->slam),
+            (unsigned long long)L->slips, (long long)L->max_cycle_us, L->health.faults, L->health.seen);
     recorder_close(&L->rec);
     if (L->have_ckpt) {
-        cs_checkpoint_close(&g_ckpt); /* the waiting snapshot is written first */
+        cs_checkpoint_close(&L->node->ckpt); /* the waiting snapshot is written first */
         L->have_ckpt = false;
     }
     int rc = 0;
     if (cfg->save_map[0] != '\0') {
         uint32_t nc = 0;
         size_t nb = 0;
-        if (cs_persist_save_map(cfg->save_map, &g_slam, L->have_last_frame ? L->last_frame_stamp_us : 0, &nc, &nb, err,
-                                sizeof err)) {
+        if (cs_persist_save_map(cfg->save_map, &L->node->slam, L->have_last_frame ? L->last_frame_stamp_us : 0, &nc,
+                                &nb, err, sizeof err)) {
             fprintf(stderr, "coneslam-node: map file %s: %u cones, %zu bytes\n", cfg->save_map, nc, nb);
         } else {
             fprintf(stderr, "coneslam-node: --save-map: %s\n", err);
@@ -831,7 +833,7 @@ static int live_finish(live_t *L, const cs_node_config_t *cfg, const cs_live_opt
     if (L->have_out) {
         cs_outputs_extra_t extra = {NULL, &L->health, live_stats_json, L};
         L->have_out = false;
-        if (!cs_outputs_finish(&L->out, opts->out_dir, &g_loop, &extra, L->algo, cfg->seed, err, sizeof err)) {
+        if (!cs_outputs_finish(&L->out, opts->out_dir, &L->node->loop, &extra, L->algo, cfg->seed, err, sizeof err)) {
             fprintf(stderr, "coneslam-node: %s\n", err);
             rc = 3;
         }
@@ -839,10 +841,11 @@ static int live_finish(live_t *L, const cs_node_config_t *cfg, const cs_live_opt
     return rc;
 }
 
-int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
+int cs_live_run(cs_node_state_t *node, const cs_node_config_t *cfg, const cs_live_opts_t *opts) {
     realtime_setup(cfg);
     live_t *L = &g_live;
     memset(L, 0, sizeof *L);
+    L->node = node;
     L->cfg = cfg;
     L->algo = cfg->algorithm == CS_ALGO_EKF ? "ekf" : "fastslam2";
     int rc = live_open(L, cfg, opts);

@@ -19,6 +19,7 @@
 #include <stdbool.h>
 
 #include "cs_config_file.h"
+#include "cs_node_state.h"
 
 typedef struct {
     const char *out_dir;     /* final map.csv, poses.csv, stats.json here when not NULL */
@@ -27,12 +28,14 @@ typedef struct {
     double duration_s;       /* stop after this long (0: until SIGINT/SIGTERM) */
 } cs_live_opts_t;
 
-/* Runs until a signal (or the duration). Returns the process exit status: 0; 2 when the start map
- * ([persist] start_map) cannot be read or the core's init fails; 3 when the CAN interface, DDS, the
- * recording or the outputs cannot be opened at start, or the final outputs cannot be written (each with
- * a clear message on stderr). Every exit goes through one cleanup path: whatever was opened is closed.
- * CLOCK_REALTIME steps are taken out of the input stamps (the node's clock, in cs_live.c; counted in
- * stats.json "live" "clock" and raised as the CLOCK event). */
-int cs_live_run(const cs_node_config_t *cfg, const cs_live_opts_t *opts);
+/* Runs until a signal (or the duration) on node, the caller's (cs_node_state.h: its core, loop,
+ * checkpoint writer and start map; initialised here, and the checkpoint writer closed before return).
+ * Returns the process exit status: 0; 2 when the start map ([persist] start_map) cannot be read or the
+ * core's init fails; 3 when the CAN interface, DDS, the recording or the outputs cannot be opened at
+ * start, or the final outputs cannot be written (each with a clear message on stderr). Every exit goes
+ * through one cleanup path: whatever was opened is closed. CLOCK_REALTIME steps are taken out of the
+ * input stamps (the node's clock, in cs_live.c; counted in stats.json "live" "clock" and raised as the
+ * CLOCK event). */
+int cs_live_run(cs_node_state_t *node, const cs_node_config_t *cfg, const cs_live_opts_t *opts);
 
 #endif
