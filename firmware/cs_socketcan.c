@@ -78,19 +78,9 @@ static void ifreq_for(struct ifreq *ifr, const char *ifname) {
     memcpy(ifr->ifr_name, ifname, strnlen(ifname, IFNAMSIZ - 1));
 }
 
-/* Creates, configures and binds one socket. Returns the descriptor, or -1 with err filled and *err_no
- * set. *ifindex_out gets the interface's index, *up_out whether it is IFF_UP and IFF_RUNNING. */
-static int open_socket(const cs_socketcan_t *s, int *ifindex_out, bool *up_out, int *err_no, char *err,
-                       size_t err_len) {
-    int fd = socket(PF_CAN, SOCK_RAW | SOCK_NONBLOCK | SOCK_CLOEXEC, CAN_RAW);
-    if (fd < 0) {
-        *err_no = errno;
-        set_err(err, err_len, "SocketCAN unavailable: socket(PF_CAN, SOCK_RAW, CAN_RAW): %s%s", strerror(*err_no),
-                *err_no == EAFNOSUPPORT ? " (this kernel has no CAN support: load the can and can_raw modules, "
-                                          "or run inside scripts/vm-run.sh)"
-                                        : "");
-        return -1;
-    }
+/* The interface's index, after checking that it exists and is a CAN interface. False with err filled
+ * and *err_no set. */
+static bool find_interface(const cs_socketcan_t *s, int fd, int *ifindex_out, int *err_no, char *err, size_t err_len) {
     struct ifreq ifr;
     ifreq_for(&ifr, s->ifname);
     if (ioctl(fd, SIOCGIFINDEX, &ifr) < 0) {
@@ -100,18 +90,22 @@ static int open_socket(const cs_socketcan_t *s, int *ifindex_out, bool *up_out, 
         } else {
             set_err(err, err_len, "%s: SIOCGIFINDEX failed (%s)", s->ifname, strerror(*err_no));
         }
-        close(fd);
-        return -1;
+        return false;
     }
     int ifindex = ifr.ifr_ifindex;
     ifreq_for(&ifr, s->ifname);
     if (ioctl(fd, SIOCGIFHWADDR, &ifr) == 0 && ifr.ifr_hwaddr.sa_family != ARPHRD_CAN) {
         *err_no = ENODEV;
         set_err(err, err_len, "%s: not a CAN interface%s", s->ifname, " (its hardware type is not ARPHRD_CAN)");
-        close(fd);
-        return -1;
+        return false;
     }
+    *ifindex_out = ifindex;
+    return true;
+}
 
+/* The id filters, error-frame mask, CAN FD, kernel stamps, the drop counter and the receive buffer.
+ * False with err filled and *err_no set. */
+static bool set_options(const cs_socketcan_t *s, int fd, int *err_no, char *err, size_t err_len) {
     struct can_filter filters[CS_SOCKETCAN_MAX_IDS];
     for (uint32_t i = 0; i < s->n_ids; i++) {
         /* Exactly this 11-bit id, data frames only: the EFF and RTR flags are part of the match. */
@@ -145,10 +139,12 @@ static int open_socket(const cs_socketcan_t *s, int *ifindex_out, bool *up_out, 
         if (err != NULL && err_len > 0) {
             snprintf(err, err_len, "%s: setsockopt(%s) failed (%s)", s->ifname, what, strerror(*err_no));
         }
-        close(fd);
-        return -1;
+        return false;
     }
+    return true;
+}
 
+static bool bind_to(const cs_socketcan_t *s, int fd, int ifindex, int *err_no, char *err, size_t err_len) {
     struct sockaddr_can addr;
     memset(&addr, 0, sizeof addr);
     addr.can_family = AF_CAN;
@@ -156,17 +152,46 @@ static int open_socket(const cs_socketcan_t *s, int *ifindex_out, bool *up_out, 
     if (bind(fd, (struct sockaddr *)&addr, sizeof addr) < 0) {
         *err_no = errno;
         set_err(err, err_len, "%s: bind failed (%s)", s->ifname, strerror(*err_no));
-        close(fd);
-        return -1;
+        return false;
     }
+    return true;
+}
+
+/* Whether the interface is IFF_UP and IFF_RUNNING (false when the flags cannot be read). */
+static bool interface_up(const cs_socketcan_t *s, int fd) {
+    struct ifreq ifr;
     ifreq_for(&ifr, s->ifname);
     bool up = false;
     if (ioctl(fd, SIOCGIFFLAGS, &ifr) == 0) {
         up = (ifr.ifr_flags & IFF_UP) != 0 && (ifr.ifr_flags & IFF_RUNNING) != 0;
     }
+    return up;
+}
+
+/* Creates, configures and binds one socket. Returns the descriptor, or -1 with err filled and *err_no
+ * set. *ifindex_out gets the interface's index, *up_out whether it is IFF_UP and IFF_RUNNING. */
+static int open_socket(const cs_socketcan_t *s, int *ifindex_out, bool *up_out, int *err_no, char *err,
+                       size_t err_len) {
+    int fd = socket(PF_CAN, SOCK_RAW | SOCK_NONBLOCK | SOCK_CLOEXEC, CAN_RAW);
+    if (fd < 0) {
+        *err_no = errno;
+        set_err(err, err_len, "SocketCAN unavailable: socket(PF_CAN, SOCK_RAW, CAN_RAW): %s%s", strerror(*err_no),
+                *err_no == EAFNOSUPPORT ? " (this kernel has no CAN support: load the can and can_raw modules, "
+                                          "or run inside scripts/vm-run.sh)"
+                                        : "");
+        return -1;
+    }
+    int ifindex = 0;
+    if (!find_interface(s, fd, &ifindex, err_no, err, err_len) || !set_options(s, fd, err_no, err, err_len) ||
+        !bind_to(s, fd, ifindex, err_no, err, err_len)) {
+        goto fail;
+    }
     *ifindex_out = ifindex;
-    *up_out = up;
+    *up_out = interface_up(s, fd);
     return fd;
+fail:
+    close(fd);
+    return -1;
 }
 
 cs_status_t cs_socketcan_open(cs_socketcan_t *s, const char *ifname, const uint32_t *ids, uint32_t n_ids, char *err,
@@ -260,10 +285,115 @@ static void read_error(cs_socketcan_t *s, int err_no) {
     }
 }
 
+static int64_t timespec_us(const struct timespec *ts) {
+    return (int64_t)ts->tv_sec * 1000000 + (int64_t)(ts->tv_nsec / 1000);
+}
+
 static int64_t realtime_us(void) {
     struct timespec ts;
     clock_gettime(CLOCK_REALTIME, &ts);
-    return (int64_t)ts.tv_sec * 1000000 + (int64_t)(ts.tv_nsec / 1000);
+    return timespec_us(&ts);
+}
+
+/* One received datagram: the frame, its control messages and the header that points at both. */
+typedef struct {
+    struct canfd_frame frame;
+    _Alignas(struct cmsghdr) char ctrl[CS_CMSG_LEN]; /* aligned as the control messages in it */
+    struct iovec iov;
+    struct sockaddr_can from;
+    struct msghdr msg;
+} rx_msg_t;
+
+static void rx_msg_prepare(rx_msg_t *m) {
+    m->iov = (struct iovec){.iov_base = &m->frame, .iov_len = sizeof m->frame};
+    memset(&m->msg, 0, sizeof m->msg);
+    m->msg.msg_name = &m->from;
+    m->msg.msg_namelen = sizeof m->from;
+    m->msg.msg_iov = &m->iov;
+    m->msg.msg_iovlen = 1;
+    m->msg.msg_control = m->ctrl;
+    m->msg.msg_controllen = sizeof m->ctrl;
+}
+
+/* The kernel's receive stamp from the control messages (the clock's now, counted, when it gave none);
+ * also counts the frames the kernel dropped since the last datagram. */
+static int64_t rx_stamp_us(cs_socketcan_t *s, struct msghdr *msg) {
+    int64_t stamp_us = 0;
+    bool have_stamp = false;
+    for (struct cmsghdr *c = CMSG_FIRSTHDR(msg); c != NULL; c = CMSG_NXTHDR(msg, c)) {
+        if (c->cmsg_level != SOL_SOCKET) {
+            continue;
+        }
+        if (c->cmsg_type == SCM_TIMESTAMPNS) {
+            struct timespec ts;
+            memcpy(&ts, CMSG_DATA(c), sizeof ts);
+            stamp_us = timespec_us(&ts);
+            have_stamp = true;
+        } else if (c->cmsg_type == SCM_TIMESTAMP) {
+            struct timeval tv;
+            memcpy(&tv, CMSG_DATA(c), sizeof tv);
+            stamp_us = (int64_t)tv.tv_sec * 1000000 + (int64_t)tv.tv_usec;
+            have_stamp = true;
+        } else if (c->cmsg_type == SO_RXQ_OVFL) {
+            uint32_t ovfl;
+            memcpy(&ovfl, CMSG_DATA(c), sizeof ovfl);
+            if (s->have_ovfl) {
+                s->counters.dropped += (uint32_t)(ovfl - s->last_ovfl); /* modulo 2^32, as the kernel's */
+            } else {
+                s->counters.dropped += ovfl; /* drops before the first frame on this socket */
+                s->have_ovfl = true;
+            }
+            s->last_ovfl = ovfl;
+        }
+    }
+    if (!have_stamp) {
+        stamp_us = realtime_us();
+        s->counters.no_kernel_stamp++;
+    }
+    return stamp_us;
+}
+
+static void rx_fill(cs_can_rx_t *out, uint32_t id, bool is_error, const struct canfd_frame *frame, int64_t stamp_us) {
+    memset(out, 0, sizeof *out);
+    out->id = id;
+    out->is_error = is_error;
+    out->len = frame->len;
+    memcpy(out->data, frame->data, frame->len);
+    out->stamp_us = stamp_us;
+}
+
+/* A datagram of n bytes into *out: 1 when it is a frame the caller takes (a classic data frame, or an
+ * error frame when err_mask asks for them), 0 when it is rejected (counted by why). */
+static int rx_accept(cs_socketcan_t *s, const rx_msg_t *m, ssize_t n, int64_t stamp_us, cs_can_rx_t *out) {
+    const struct canfd_frame *frame = &m->frame;
+    if ((size_t)n == CANFD_MTU) {
+        s->counters.rejected_fd++;
+        return 0;
+    }
+    if ((size_t)n != CAN_MTU || (m->msg.msg_flags & MSG_TRUNC) != 0 || frame->len > CAN_MAX_DLEN) {
+        s->counters.rejected_malformed++;
+        return 0;
+    }
+    if ((frame->can_id & CAN_ERR_FLAG) != 0) {
+        if (s->opts.err_mask == 0) {
+            s->counters.error_frames_ignored++;
+            return 0;
+        }
+        rx_fill(out, frame->can_id & CAN_ERR_MASK, true, frame, stamp_us);
+        s->counters.error_frames++;
+        return 1;
+    }
+    if ((frame->can_id & CAN_RTR_FLAG) != 0) {
+        s->counters.rejected_remote++;
+        return 0;
+    }
+    if ((frame->can_id & CAN_EFF_FLAG) != 0) {
+        s->counters.rejected_extended++;
+        return 0;
+    }
+    rx_fill(out, frame->can_id & CAN_SFF_MASK, false, frame, stamp_us);
+    s->counters.frames++;
+    return 1;
 }
 
 int cs_socketcan_read(cs_socketcan_t *s, cs_can_rx_t *out) {
@@ -271,22 +401,9 @@ int cs_socketcan_read(cs_socketcan_t *s, cs_can_rx_t *out) {
         return CS_E_ARG;
     }
     for (uint32_t burst = 0; burst < CS_SOCKETCAN_READ_BURST; burst++) {
-        struct canfd_frame frame;
-        union {
-            char buf[CS_CMSG_LEN];
-            struct cmsghdr align;
-        } ctrl;
-        struct iovec iov = {.iov_base = &frame, .iov_len = sizeof frame};
-        struct sockaddr_can from;
-        struct msghdr msg;
-        memset(&msg, 0, sizeof msg);
-        msg.msg_name = &from;
-        msg.msg_namelen = sizeof from;
-        msg.msg_iov = &iov;
-        msg.msg_iovlen = 1;
-        msg.msg_control = ctrl.buf;
-        msg.msg_controllen = sizeof ctrl.buf;
-        ssize_t n = recvmsg(s->fd, &msg, MSG_DONTWAIT);
+        rx_msg_t m;
+        rx_msg_prepare(&m);
+        ssize_t n = recvmsg(s->fd, &m.msg, MSG_DONTWAIT);
         if (n < 0) {
             int e = errno;
             if (e == EINTR) {
@@ -299,77 +416,10 @@ int cs_socketcan_read(cs_socketcan_t *s, cs_can_rx_t *out) {
             return CS_E_STATE;
         }
         s->counters.rx_total++;
-
-        int64_t stamp_us = 0;
-        bool have_stamp = false;
-        for (struct cmsghdr *c = CMSG_FIRSTHDR(&msg); c != NULL; c = CMSG_NXTHDR(&msg, c)) {
-            if (c->cmsg_level != SOL_SOCKET) {
-                continue;
-            }
-            if (c->cmsg_type == SCM_TIMESTAMPNS) {
-                struct timespec ts;
-                memcpy(&ts, CMSG_DATA(c), sizeof ts);
-                stamp_us = (int64_t)ts.tv_sec * 1000000 + (int64_t)(ts.tv_nsec / 1000);
-                have_stamp = true;
-            } else if (c->cmsg_type == SCM_TIMESTAMP) {
-                struct timeval tv;
-                memcpy(&tv, CMSG_DATA(c), sizeof tv);
-                stamp_us = (int64_t)tv.tv_sec * 1000000 + (int64_t)tv.tv_usec;
-                have_stamp = true;
-            } else if (c->cmsg_type == SO_RXQ_OVFL) {
-                uint32_t ovfl;
-                memcpy(&ovfl, CMSG_DATA(c), sizeof ovfl);
-                if (s->have_ovfl) {
-                    s->counters.dropped += (uint32_t)(ovfl - s->last_ovfl); /* modulo 2^32, as the kernel's */
-                } else {
-                    s->counters.dropped += ovfl; /* drops before the first frame on this socket */
-                    s->have_ovfl = true;
-                }
-                s->last_ovfl = ovfl;
-            }
-        }
-        if (!have_stamp) {
-            stamp_us = realtime_us();
-            s->counters.no_kernel_stamp++;
-        }
-
-        if ((size_t)n == CANFD_MTU) {
-            s->counters.rejected_fd++;
-            continue;
-        }
-        if ((size_t)n != CAN_MTU || (msg.msg_flags & MSG_TRUNC) != 0 || frame.len > CAN_MAX_DLEN) {
-            s->counters.rejected_malformed++;
-            continue;
-        }
-        if ((frame.can_id & CAN_ERR_FLAG) != 0) {
-            if (s->opts.err_mask == 0) {
-                s->counters.error_frames_ignored++;
-                continue;
-            }
-            memset(out, 0, sizeof *out);
-            out->id = frame.can_id & CAN_ERR_MASK;
-            out->is_error = true;
-            out->len = frame.len;
-            memcpy(out->data, frame.data, frame.len);
-            out->stamp_us = stamp_us;
-            s->counters.error_frames++;
+        int64_t stamp_us = rx_stamp_us(s, &m.msg);
+        if (rx_accept(s, &m, n, stamp_us, out) == 1) {
             return 1;
         }
-        if ((frame.can_id & CAN_RTR_FLAG) != 0) {
-            s->counters.rejected_remote++;
-            continue;
-        }
-        if ((frame.can_id & CAN_EFF_FLAG) != 0) {
-            s->counters.rejected_extended++;
-            continue;
-        }
-        memset(out, 0, sizeof *out);
-        out->id = frame.can_id & CAN_SFF_MASK;
-        out->len = frame.len;
-        memcpy(out->data, frame.data, frame.len);
-        out->stamp_us = stamp_us;
-        s->counters.frames++;
-        return 1;
     }
     return 0; /* a burst of rejected frames: more may be queued, poll() will say so */
 }
