@@ -489,7 +489,20 @@ static cs_mapfile_status_t header_u64(rd_t *r, const char *key, uint64_t max, ui
         if (st_ != CS_MAPFILE_OK) return st_; \
     } while (0)
 
-static cs_mapfile_status_t parse_header(rd_t *r, cs_mapfile_t *m) {
+/* A file's length: not empty, not more than a map or track file can be (what names which). */
+static cs_mapfile_status_t check_length(rd_t *r, size_t len, const char *what) {
+    if (len == 0) {
+        return fail(r, CS_MAPFILE_E_EMPTY, "empty file");
+    }
+    if (len > CS_MAPFILE_MAX_BYTES) {
+        return fail(r, CS_MAPFILE_E_TOO_BIG, "%zu bytes: more than a %s can be (%zu)", len, what,
+                    (size_t)CS_MAPFILE_MAX_BYTES);
+    }
+    return CS_MAPFILE_OK;
+}
+
+/* The first line: the magic and a format version this node reads. */
+static cs_mapfile_status_t parse_magic(rd_t *r) {
     NEXT();
     size_t ml = strlen(CS_MAPFILE_MAGIC);
     if (strncmp(r->cur, CS_MAPFILE_MAGIC, ml) != 0) {
@@ -504,6 +517,10 @@ static cs_mapfile_status_t parse_header(rd_t *r, cs_mapfile_t *m) {
         return fail(r, CS_MAPFILE_E_VERSION, "format version %" PRIu64 "; this node reads version %u", ver,
                     CS_MAPFILE_VERSION);
     }
+    return CS_MAPFILE_OK;
+}
+
+static cs_mapfile_status_t parse_kind(rd_t *r, cs_mapfile_t *m) {
     const char *v = ""; /* set by header_key when it returns OK */
     NEXT();
     TRY(header_key(r, "kind", &v));
@@ -514,10 +531,11 @@ static cs_mapfile_status_t parse_header(rd_t *r, cs_mapfile_t *m) {
     } else {
         return fail(r, CS_MAPFILE_E_SYNTAX, "kind = '%.40s': expected map or checkpoint", v);
     }
-    uint64_t u;
-    NEXT();
-    TRY(header_u64(r, "stamp_us", (uint64_t)STAMP_MAX_US, &u));
-    m->stamp_us = (int64_t)u;
+    return CS_MAPFILE_OK;
+}
+
+static cs_mapfile_status_t parse_algorithm(rd_t *r, cs_mapfile_t *m) {
+    const char *v = ""; /* set by header_key when it returns OK */
     NEXT();
     TRY(header_key(r, "algorithm", &v));
     if (strcmp(v, "fastslam2") == 0) {
@@ -529,6 +547,11 @@ static cs_mapfile_status_t parse_header(rd_t *r, cs_mapfile_t *m) {
     } else {
         return fail(r, CS_MAPFILE_E_SYNTAX, "algorithm = '%.40s': expected fastslam2, ekf or none", v);
     }
+    return CS_MAPFILE_OK;
+}
+
+static cs_mapfile_status_t parse_mode(rd_t *r, cs_mapfile_t *m) {
+    const char *v = ""; /* set by header_key when it returns OK */
     NEXT();
     TRY(header_key(r, "mode", &v));
     bool mode_ok = false;
@@ -543,12 +566,12 @@ static cs_mapfile_status_t parse_header(rd_t *r, cs_mapfile_t *m) {
     if (!mode_ok) {
         return fail(r, CS_MAPFILE_E_SYNTAX, "mode = '%.40s': expected a mode of the core (MAPPING, CLOSING, ...)", v);
     }
-    NEXT();
-    TRY(header_u64(r, "closures", UINT32_MAX, &u));
-    m->closures = (uint32_t)u;
-    NEXT();
-    TRY(header_u64(r, "adoptions", UINT32_MAX, &u));
-    m->adoptions = (uint32_t)u;
+    return CS_MAPFILE_OK;
+}
+
+/* "# pose = x y yaw" and "# pose_cov = ..." (both none, or both numbers in range). */
+static cs_mapfile_status_t parse_pose(rd_t *r, cs_mapfile_t *m) {
+    const char *v = ""; /* set by header_key when it returns OK */
     NEXT();
     TRY(header_key(r, "pose", &v));
     m->have_pose = strcmp(v, "none") != 0;
@@ -574,36 +597,55 @@ static cs_mapfile_status_t parse_header(rd_t *r, cs_mapfile_t *m) {
         memset(&m->pose, 0, sizeof m->pose);
         memset(m->pose_cov, 0, sizeof m->pose_cov);
     }
+    return CS_MAPFILE_OK;
+}
+
+/* The "# calib.<name> = ..." lines that follow "# calibration = present", in file order. */
+static cs_mapfile_status_t parse_calib_values(rd_t *r, cs_calibration_t *c) {
+    const char *v = ""; /* set by header_key when it returns OK */
+    for (int i = 0; i < N_CALIB_D; i++) {
+        char key[48];
+        snprintf(key, sizeof key, "calib.%s", k_calib_d_names[i]);
+        NEXT();
+        TRY(header_key(r, key, &v));
+        if (!parse_double(v, strlen(v), calib_d(c, i))) {
+            return fail(r, CS_MAPFILE_E_RANGE, "%s = '%.40s': expected a finite number", key, v);
+        }
+    }
+    for (int i = 0; i < N_CALIB_U; i++) {
+        char key[48];
+        uint64_t u = 0;
+        snprintf(key, sizeof key, "calib.%s", k_calib_u_names[i]);
+        NEXT();
+        TRY(header_u64(r, key, UINT32_MAX, &u));
+        *calib_u(c, i) = (uint32_t)u;
+    }
+    if (!calib_valid(c)) {
+        return fail(r, CS_MAPFILE_E_RANGE, "calibration out of range (|value| <= %g, sigmas >= 0)",
+                    CS_MAPFILE_MAX_CALIB);
+    }
+    return CS_MAPFILE_OK;
+}
+
+static cs_mapfile_status_t parse_calibration(rd_t *r, cs_mapfile_t *m) {
+    const char *v = ""; /* set by header_key when it returns OK */
     NEXT();
     TRY(header_key(r, "calibration", &v));
     memset(&m->calibration, 0, sizeof m->calibration);
     if (strcmp(v, "present") == 0) {
         m->have_calibration = true;
-        for (int i = 0; i < N_CALIB_D; i++) {
-            char key[48];
-            snprintf(key, sizeof key, "calib.%s", k_calib_d_names[i]);
-            NEXT();
-            TRY(header_key(r, key, &v));
-            if (!parse_double(v, strlen(v), calib_d(&m->calibration, i))) {
-                return fail(r, CS_MAPFILE_E_RANGE, "%s = '%.40s': expected a finite number", key, v);
-            }
-        }
-        for (int i = 0; i < N_CALIB_U; i++) {
-            char key[48];
-            snprintf(key, sizeof key, "calib.%s", k_calib_u_names[i]);
-            NEXT();
-            TRY(header_u64(r, key, UINT32_MAX, &u));
-            *calib_u(&m->calibration, i) = (uint32_t)u;
-        }
-        if (!calib_valid(&m->calibration)) {
-            return fail(r, CS_MAPFILE_E_RANGE, "calibration out of range (|value| <= %g, sigmas >= 0)",
-                        CS_MAPFILE_MAX_CALIB);
-        }
-    } else if (strcmp(v, "none") == 0) {
-        m->have_calibration = false;
-    } else {
-        return fail(r, CS_MAPFILE_E_SYNTAX, "calibration = '%.40s': expected present or none", v);
+        return parse_calib_values(r, &m->calibration);
     }
+    if (strcmp(v, "none") == 0) {
+        m->have_calibration = false;
+        return CS_MAPFILE_OK;
+    }
+    return fail(r, CS_MAPFILE_E_SYNTAX, "calibration = '%.40s': expected present or none", v);
+}
+
+/* "# cones = N" within this node's capacity, then the CSV column header. */
+static cs_mapfile_status_t parse_cone_count(rd_t *r, cs_mapfile_t *m) {
+    uint64_t u = 0;
     NEXT();
     TRY(header_u64(r, "cones", UINT32_MAX, &u));
     if (u > CS_MAPFILE_MAX_CONES) {
@@ -616,6 +658,27 @@ static cs_mapfile_status_t parse_header(rd_t *r, cs_mapfile_t *m) {
         return fail(r, CS_MAPFILE_E_SYNTAX, "expected the column header '" CSV_HEADER "'");
     }
     return CS_MAPFILE_OK;
+}
+
+/* The header lines in their fixed order, each checked as it is read. */
+static cs_mapfile_status_t parse_header(rd_t *r, cs_mapfile_t *m) {
+    uint64_t u = 0; /* set by header_u64 when it returns OK */
+    TRY(parse_magic(r));
+    TRY(parse_kind(r, m));
+    NEXT();
+    TRY(header_u64(r, "stamp_us", (uint64_t)STAMP_MAX_US, &u));
+    m->stamp_us = (int64_t)u;
+    TRY(parse_algorithm(r, m));
+    TRY(parse_mode(r, m));
+    NEXT();
+    TRY(header_u64(r, "closures", UINT32_MAX, &u));
+    m->closures = (uint32_t)u;
+    NEXT();
+    TRY(header_u64(r, "adoptions", UINT32_MAX, &u));
+    m->adoptions = (uint32_t)u;
+    TRY(parse_pose(r, m));
+    TRY(parse_calibration(r, m));
+    return parse_cone_count(r, m);
 }
 
 static cs_mapfile_status_t parse_cone(rd_t *r, cs_landmark_t *lm) {
@@ -687,13 +750,7 @@ cs_mapfile_status_t cs_mapfile_parse(const char *buf, size_t len, bool verify_cr
     if (buf == NULL || out == NULL) {
         return fail(r, CS_MAPFILE_E_ARG, "null argument");
     }
-    if (len == 0) {
-        return fail(r, CS_MAPFILE_E_EMPTY, "empty file");
-    }
-    if (len > CS_MAPFILE_MAX_BYTES) {
-        return fail(r, CS_MAPFILE_E_TOO_BIG, "%zu bytes: more than a map file can be (%zu)", len,
-                    (size_t)CS_MAPFILE_MAX_BYTES);
-    }
+    TRY(check_length(r, len, "map file"));
     memset(out, 0, offsetof(cs_mapfile_t, cones));
     TRY(parse_header(r, out));
     uint32_t declared = out->n_cones;
@@ -745,6 +802,89 @@ cs_mapfile_status_t cs_mapfile_parse(const char *buf, size_t len, bool verify_cr
 
 /* ---- track CSV ----------------------------------------------------------------------------------- */
 
+/* The next line of a track into r->cur; unlike a map file's, a track's last line may lack its newline. */
+static cs_mapfile_status_t track_next_line(rd_t *r) {
+    cs_mapfile_status_t st = next_line(r);
+    if (st != CS_MAPFILE_E_TRUNCATED) {
+        return st;
+    }
+    /* A track's last line may lack its newline: take the rest as the line. */
+    size_t rest = r->len - r->cur_start;
+    if (rest == 0 || rest >= CS_MAPFILE_MAX_LINE || memchr(r->buf + r->cur_start, '\0', rest) != NULL) {
+        return fail(r, CS_MAPFILE_E_LINE, "bad last line");
+    }
+    memcpy(r->cur, r->buf + r->cur_start, rest);
+    r->cur[rest] = '\0';
+    r->pos = r->len;
+    return CS_MAPFILE_OK;
+}
+
+/* A cone row (tag, then v = x, y, direction, x_variance, y_variance, xy_covariance) appended to out;
+ * the file's covariance is kept only when both its variances reach the floor. */
+static cs_mapfile_status_t track_add_cone(rd_t *r, const char *tag, size_t tag_len, const double v[6],
+                                          double var_floor_m2, cs_mapfile_t *out) {
+    cs_landmark_t lm;
+    memset(&lm, 0, sizeof lm);
+    if (!parse_tag(tag, tag_len, &lm.tag)) {
+        return fail(r, CS_MAPFILE_E_SYNTAX,
+                    "tag: expected blue, yellow, orange, big_orange, unknown, car_start "
+                    "or midpoint");
+    }
+    if (out->n_cones >= CS_MAPFILE_MAX_CONES) {
+        return fail(r, CS_MAPFILE_E_TOO_MANY, "more cones than this node holds (%u)", (unsigned)CS_MAPFILE_MAX_CONES);
+    }
+    lm.id = out->n_cones;
+    lm.x_m = v[0], lm.y_m = v[1];
+    bool file_cov = v[3] >= var_floor_m2 && v[4] >= var_floor_m2;
+    lm.cov_xx_m2 = file_cov ? v[3] : var_floor_m2;
+    lm.cov_yy_m2 = file_cov ? v[4] : var_floor_m2;
+    lm.cov_xy_m2 = file_cov ? v[5] : 0.0;
+    lm.confirmed = true;
+    if (!cs_mapfile_cone_valid(&lm)) {
+        return fail(r, CS_MAPFILE_E_RANGE, "cone covariance out of range");
+    }
+    out->cones[out->n_cones++] = lm;
+    return CS_MAPFILE_OK;
+}
+
+/* One line of a track in r->cur: blank lines, the header and midpoints are skipped, car_start sets the
+ * pose, any other row is a cone. */
+static cs_mapfile_status_t parse_track_row(rd_t *r, double var_floor_m2, cs_mapfile_t *out) {
+    const char *f[8];
+    size_t fl[8];
+    if (r->cur[0] == '\0') {
+        return CS_MAPFILE_OK;
+    }
+    size_t n = split(r->cur, ',', f, fl, 7);
+    if (n >= 2 && fl[0] == 3 && memcmp(f[0], "tag", 3) == 0 && fl[1] == 1 && f[1][0] == 'x') {
+        return CS_MAPFILE_OK; /* the header */
+    }
+    if (n < 3 || n > 7) {
+        return fail(r, CS_MAPFILE_E_SYNTAX, "expected tag,x,y[,direction,x_variance,y_variance,xy_covariance]");
+    }
+    double v[6] = {0, 0, 0, 0, 0, 0};
+    for (size_t i = 1; i < n; i++) {
+        if (!parse_double(f[i], fl[i], &v[i - 1])) {
+            return fail(r, CS_MAPFILE_E_RANGE, "field %zu: expected a finite number", i + 1);
+        }
+    }
+    if (!coord_ok(v[0]) || !coord_ok(v[1]) || fabs(v[2]) > 100.0) {
+        return fail(r, CS_MAPFILE_E_RANGE, "position or direction out of range");
+    }
+    if (fl[0] == 9 && memcmp(f[0], "car_start", 9) == 0) {
+        if (out->have_pose) {
+            return fail(r, CS_MAPFILE_E_SYNTAX, "a second car_start row");
+        }
+        out->have_pose = true;
+        out->pose = (cs_pose_t){v[0], v[1], v[2]};
+        return CS_MAPFILE_OK;
+    }
+    if (fl[0] == 8 && memcmp(f[0], "midpoint", 8) == 0) {
+        return CS_MAPFILE_OK;
+    }
+    return track_add_cone(r, f[0], fl[0], v, var_floor_m2, out);
+}
+
 cs_mapfile_status_t cs_mapfile_parse_track_csv(const char *buf, size_t len, double var_floor_m2, cs_mapfile_t *out,
                                                cs_mapfile_error_t *err) {
     rd_t rd;
@@ -753,85 +893,14 @@ cs_mapfile_status_t cs_mapfile_parse_track_csv(const char *buf, size_t len, doub
     if (buf == NULL || out == NULL || !var_ok(var_floor_m2)) {
         return fail(r, CS_MAPFILE_E_ARG, "null argument or bad variance floor");
     }
-    if (len == 0) {
-        return fail(r, CS_MAPFILE_E_EMPTY, "empty file");
-    }
-    if (len > CS_MAPFILE_MAX_BYTES) {
-        return fail(r, CS_MAPFILE_E_TOO_BIG, "%zu bytes: more than a track file can be (%zu)", len,
-                    (size_t)CS_MAPFILE_MAX_BYTES);
-    }
+    TRY(check_length(r, len, "track file"));
     memset(out, 0, offsetof(cs_mapfile_t, cones));
     out->kind = CS_MAPFILE_KIND_TRACK;
     out->algorithm = -1;
     out->mode = CS_MODE_MAPPING;
     while (r->pos < r->len) {
-        cs_mapfile_status_t st = next_line(r);
-        if (st == CS_MAPFILE_E_TRUNCATED) {
-            /* A track's last line may lack its newline: take the rest as the line. */
-            size_t rest = r->len - r->cur_start;
-            if (rest == 0 || rest >= CS_MAPFILE_MAX_LINE || memchr(buf + r->cur_start, '\0', rest) != NULL) {
-                return fail(r, CS_MAPFILE_E_LINE, "bad last line");
-            }
-            memcpy(r->cur, buf + r->cur_start, rest);
-            r->cur[rest] = '\0';
-            r->pos = r->len;
-        } else if (st != CS_MAPFILE_OK) {
-            return st;
-        }
-        const char *f[8];
-        size_t fl[8];
-        if (r->cur[0] == '\0') {
-            continue;
-        }
-        size_t n = split(r->cur, ',', f, fl, 7);
-        if (n >= 2 && fl[0] == 3 && memcmp(f[0], "tag", 3) == 0 && fl[1] == 1 && f[1][0] == 'x') {
-            continue; /* the header */
-        }
-        if (n < 3 || n > 7) {
-            return fail(r, CS_MAPFILE_E_SYNTAX, "expected tag,x,y[,direction,x_variance,y_variance,xy_covariance]");
-        }
-        double v[6] = {0, 0, 0, 0, 0, 0};
-        for (size_t i = 1; i < n; i++) {
-            if (!parse_double(f[i], fl[i], &v[i - 1])) {
-                return fail(r, CS_MAPFILE_E_RANGE, "field %zu: expected a finite number", i + 1);
-            }
-        }
-        if (!coord_ok(v[0]) || !coord_ok(v[1]) || fabs(v[2]) > 100.0) {
-            return fail(r, CS_MAPFILE_E_RANGE, "position or direction out of range");
-        }
-        if (fl[0] == 9 && memcmp(f[0], "car_start", 9) == 0) {
-            if (out->have_pose) {
-                return fail(r, CS_MAPFILE_E_SYNTAX, "a second car_start row");
-            }
-            out->have_pose = true;
-            out->pose = (cs_pose_t){v[0], v[1], v[2]};
-            continue;
-        }
-        if (fl[0] == 8 && memcmp(f[0], "midpoint", 8) == 0) {
-            continue;
-        }
-        cs_landmark_t lm;
-        memset(&lm, 0, sizeof lm);
-        if (!parse_tag(f[0], fl[0], &lm.tag)) {
-            return fail(r, CS_MAPFILE_E_SYNTAX,
-                        "tag: expected blue, yellow, orange, big_orange, unknown, car_start "
-                        "or midpoint");
-        }
-        if (out->n_cones >= CS_MAPFILE_MAX_CONES) {
-            return fail(r, CS_MAPFILE_E_TOO_MANY, "more cones than this node holds (%u)",
-                        (unsigned)CS_MAPFILE_MAX_CONES);
-        }
-        lm.id = out->n_cones;
-        lm.x_m = v[0], lm.y_m = v[1];
-        bool file_cov = v[3] >= var_floor_m2 && v[4] >= var_floor_m2;
-        lm.cov_xx_m2 = file_cov ? v[3] : var_floor_m2;
-        lm.cov_yy_m2 = file_cov ? v[4] : var_floor_m2;
-        lm.cov_xy_m2 = file_cov ? v[5] : 0.0;
-        lm.confirmed = true;
-        if (!cs_mapfile_cone_valid(&lm)) {
-            return fail(r, CS_MAPFILE_E_RANGE, "cone covariance out of range");
-        }
-        out->cones[out->n_cones++] = lm;
+        TRY(track_next_line(r));
+        TRY(parse_track_row(r, var_floor_m2, out));
     }
     if (out->n_cones == 0) {
         r->line = 0;
