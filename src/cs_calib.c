@@ -128,10 +128,8 @@ static void drift(const cs_params_t *p, cs_calib_t *c, double dt_s) {
     }
 }
 
-/* One Kalman update with m (1 or 2) scalar measurements: innovation nu, rows of H, noise R.
- * Joseph form, symmetrised. Returns false (nothing changed) for an outlier or a singular S. */
-static bool kf_update(cs_calib_t *c, int m, const double nu[2], double h[2][CS_CALIB_N], double r[2][2]) {
-    double ph[CS_CALIB_N][2] = {{0}};
+/* PH^T (n x m) for the m rows of H. */
+static void kf_cov_ht(const cs_calib_t *c, int m, double h[2][CS_CALIB_N], double ph[CS_CALIB_N][2]) {
     for (int i = 0; i < CS_CALIB_N; i++) {
         for (int a = 0; a < m; a++) {
             for (int j = 0; j < CS_CALIB_N; j++) {
@@ -139,6 +137,12 @@ static bool kf_update(cs_calib_t *c, int m, const double nu[2], double h[2][CS_C
             }
         }
     }
+}
+
+/* S^-1 for S = H P H^T + R (the unit matrix past m), and the innovation's Mahalanobis^2 nu^T S^-1 nu.
+ * False for a singular S. */
+static bool kf_innovation(int m, const double nu[2], double h[2][CS_CALIB_N], double ph[CS_CALIB_N][2], double r[2][2],
+                          double si[2][2], double *d2) {
     double s[2][2] = {{1.0, 0.0}, {0.0, 1.0}};
     for (int a = 0; a < m; a++) {
         for (int b = 0; b < m; b++) {
@@ -153,21 +157,24 @@ static bool kf_update(cs_calib_t *c, int m, const double nu[2], double h[2][CS_C
     if (!(det > 0.0) || !(s[0][0] > 0.0)) {
         return false;
     }
-    double si[2][2] = {{s[1][1] / det, -s[0][1] / det}, {-s[1][0] / det, s[0][0] / det}};
+    si[0][0] = s[1][1] / det, si[0][1] = -s[0][1] / det;
+    si[1][0] = -s[1][0] / det, si[1][1] = s[0][0] / det;
     if (m == 1) {
         si[0][0] = 1.0 / s[0][0];
     }
-    double d2 = 0.0;
+    double q = 0.0;
     for (int a = 0; a < m; a++) {
         for (int b = 0; b < m; b++) {
-            d2 += nu[a] * si[a][b] * nu[b];
+            q += nu[a] * si[a][b] * nu[b];
         }
     }
-    if (d2 > CS_CALIB_OUTLIER_D2) {
-        c->n_rejected++;
-        return false;
-    }
-    double k[CS_CALIB_N][2] = {{0}};
+    *d2 = q;
+    return true;
+}
+
+/* The gain K = PH^T S^-1 and the state's step x += K nu. */
+static void kf_gain_step(cs_calib_t *c, int m, const double nu[2], double ph[CS_CALIB_N][2], double si[2][2],
+                         double k[CS_CALIB_N][2]) {
     for (int i = 0; i < CS_CALIB_N; i++) {
         for (int a = 0; a < m; a++) {
             for (int b = 0; b < m; b++) {
@@ -176,7 +183,10 @@ static bool kf_update(cs_calib_t *c, int m, const double nu[2], double h[2][CS_C
             c->x[i] += k[i][a] * nu[a];
         }
     }
-    /* P := (I - K H) P (I - K H)^T + K R K^T */
+}
+
+/* P := (I - K H) P (I - K H)^T + K R K^T, symmetrised. */
+static void kf_joseph(cs_calib_t *c, int m, double h[2][CS_CALIB_N], double r[2][2], double k[CS_CALIB_N][2]) {
     double ikh[CS_CALIB_N][CS_CALIB_N], t[CS_CALIB_N][CS_CALIB_N], np[CS_CALIB_N][CS_CALIB_N];
     for (int i = 0; i < CS_CALIB_N; i++) {
         for (int j = 0; j < CS_CALIB_N; j++) {
@@ -215,6 +225,25 @@ static bool kf_update(cs_calib_t *c, int m, const double nu[2], double h[2][CS_C
             c->P[i][j] = 0.5 * (np[i][j] + np[j][i]);
         }
     }
+}
+
+/* One Kalman update with m (1 or 2) scalar measurements: innovation nu, rows of H, noise R.
+ * Joseph form, symmetrised. Returns false (nothing changed) for an outlier or a singular S. */
+static bool kf_update(cs_calib_t *c, int m, const double nu[2], double h[2][CS_CALIB_N], double r[2][2]) {
+    double ph[CS_CALIB_N][2] = {{0}};
+    kf_cov_ht(c, m, h, ph);
+    double si[2][2];
+    double d2;
+    if (!kf_innovation(m, nu, h, ph, r, si, &d2)) {
+        return false;
+    }
+    if (d2 > CS_CALIB_OUTLIER_D2) {
+        c->n_rejected++;
+        return false;
+    }
+    double k[CS_CALIB_N][2] = {{0}};
+    kf_gain_step(c, m, nu, ph, si, k);
+    kf_joseph(c, m, h, r, k);
     return true;
 }
 
