@@ -115,9 +115,8 @@ bool cs_mahalanobis2(double s[2][2], const double nu[2], double *d2, double *log
     return finite(v);
 }
 
-void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
-                    const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate) {
-    /* Insertion sort: stable, deterministic, and the pair lists are short. */
+/* Insertion sort by d2: stable, deterministic, and the pair lists are short. */
+static void sort_pairs(cs_assoc_pair_t *pairs, uint32_t n_pairs) {
     for (uint32_t i = 1; i < n_pairs; i++) {
         cs_assoc_pair_t key = pairs[i];
         uint32_t j = i;
@@ -127,13 +126,22 @@ void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *
         }
         pairs[j] = key;
     }
-    for (uint32_t k = 0; k < n_obs; k++) {
-        assign[k] = CS_SLOT_NONE;
-        /* A far detection's position is too uncertain to found a landmark on: it may only update. */
-        bool may_found = obs == NULL || obs[k].range_m <= p->obs_found_max_range_m;
-        fate[k] = (min_d2[k] >= p->new_landmark_chi2 && may_found) ? CS_OBS_NEW : CS_OBS_AMBIGUOUS;
+}
+
+/* Whether an observation other than except holds slot (except: any index >= n_obs for none). */
+static bool slot_taken(const uint32_t *assign, uint32_t n_obs, uint32_t slot, uint32_t except) {
+    for (uint32_t o = 0; o < n_obs; o++) {
+        if (o != except && assign[o] == slot) {
+            return true;
+        }
     }
-    uint32_t best_pair[CS_MAX_CONES_PER_FRAME];
+    return false;
+}
+
+/* Greedy one-to-one matching in order of d2 within the gate; best_pair[k] is the index of the pair
+ * that matched observation k. */
+static void match_greedy(const cs_params_t *p, const cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
+                         uint32_t *assign, cs_obs_fate_t *fate, uint32_t *best_pair) {
     for (uint32_t i = 0; i < n_pairs; i++) {
         const cs_assoc_pair_t *pr = &pairs[i];
         if (pr->d2 >= p->assoc_gate_chi2) {
@@ -142,26 +150,20 @@ void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *
         if (assign[pr->obs] != CS_SLOT_NONE) {
             continue;
         }
-        bool taken = false;
-        for (uint32_t k = 0; k < n_obs; k++) {
-            if (assign[k] == pr->slot) {
-                taken = true;
-                break;
-            }
-        }
-        if (taken) {
+        if (slot_taken(assign, n_obs, pr->slot, UINT32_MAX)) {
             continue;
         }
         assign[pr->obs] = pr->slot;
         fate[pr->obs] = CS_OBS_MATCHED;
         best_pair[pr->obs] = i;
     }
-    if (!(p->assoc_ambiguity_d2 > 0.0)) {
-        return;
-    }
-    /* Runner-up test: a match stands only if no other free landmark explains the observation almost
-     * as well (landmarks that other observations took are not rivals). Pairs are sorted, so each
-     * observation's first rival in the list is its best one. */
+}
+
+/* Runner-up test: a match stands only if no other free landmark explains the observation almost
+ * as well (landmarks that other observations took are not rivals). Pairs are sorted, so each
+ * observation's first rival in the list is its best one. */
+static void reject_ambiguous(const cs_params_t *p, const cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
+                             const uint32_t *best_pair, uint32_t *assign, cs_obs_fate_t *fate) {
     uint8_t checked[CS_MAX_CONES_PER_FRAME];
     for (uint32_t k = 0; k < n_obs; k++) {
         checked[k] = fate[k] != CS_OBS_MATCHED;
@@ -176,14 +178,7 @@ void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *
             checked[k] = 1;
             continue;
         }
-        bool taken = false;
-        for (uint32_t o = 0; o < n_obs; o++) {
-            if (o != k && assign[o] == pr->slot) {
-                taken = true;
-                break;
-            }
-        }
-        if (taken) {
+        if (slot_taken(assign, n_obs, pr->slot, k)) {
             continue;
         }
         checked[k] = 1;
@@ -194,6 +189,22 @@ void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *
         if (fate[k] == CS_OBS_AMBIGUOUS) {
             assign[k] = CS_SLOT_NONE;
         }
+    }
+}
+
+void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
+                    const double *min_d2, uint32_t *assign, cs_obs_fate_t *fate) {
+    sort_pairs(pairs, n_pairs);
+    for (uint32_t k = 0; k < n_obs; k++) {
+        assign[k] = CS_SLOT_NONE;
+        /* A far detection's position is too uncertain to found a landmark on: it may only update. */
+        bool may_found = obs == NULL || obs[k].range_m <= p->obs_found_max_range_m;
+        fate[k] = (min_d2[k] >= p->new_landmark_chi2 && may_found) ? CS_OBS_NEW : CS_OBS_AMBIGUOUS;
+    }
+    uint32_t best_pair[CS_MAX_CONES_PER_FRAME];
+    match_greedy(p, pairs, n_pairs, n_obs, assign, fate, best_pair);
+    if (p->assoc_ambiguity_d2 > 0.0) {
+        reject_ambiguous(p, pairs, n_pairs, n_obs, best_pair, assign, fate);
     }
 }
 
