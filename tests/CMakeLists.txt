@@ -1,10 +1,28 @@
 # C unit tests: one executable per module, each run by ctest.
+# cs_add_test(NAME [SOURCE FILE] [LIBS LIB...]): the executable NAME from FILE (default NAME.c), run by
+# ctest as NAME. LIBS replaces the default core (coneslam_core m): a test against a core built otherwise
+# (small capacities, CS_ASSERTS) must not link coneslam_core as well.
 function(cs_add_test name)
-  add_executable(${name} ${name}.c ${ARGN})
+  cmake_parse_arguments(PARSE_ARGV 1 arg "" "SOURCE" "LIBS")
+  if(NOT arg_SOURCE)
+    set(arg_SOURCE ${name}.c)
+  endif()
+  if(NOT arg_LIBS)
+    set(arg_LIBS coneslam_core m)
+  endif()
+  add_executable(${name} ${arg_SOURCE})
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/src ${CMAKE_CURRENT_SOURCE_DIR})
   target_compile_options(${name} PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
-  target_link_libraries(${name} PRIVATE coneslam_core m)
+  target_link_libraries(${name} PRIVATE ${arg_LIBS})
   add_test(NAME ${name} COMMAND ${name})
+endfunction()
+
+# A probe the harness drives (harness/tests/...), a build target and not a ctest.
+function(cs_add_probe name)
+  add_executable(${name} ${name}.c)
+  target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/src)
+  target_compile_options(${name} PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
+  target_link_libraries(${name} PRIVATE ${ARGN})
 endfunction()
 
 # Synthetic scenes shared by the tests and the benchmark, for a given core library.
@@ -56,11 +74,7 @@ endif()
 cs_core_library(coneslam_core_small CS_MAX_LANDMARKS=32 CS_EKF_MAX_LANDMARKS=16 CS_MAX_CONES_PER_FRAME=4
   CS_MAX_PARTICLES=8 CS_ODOM_RING_LEN=8)
 cs_scene_library(cs_scene_small coneslam_core_small)
-add_executable(test_capacity test_capacity.c)
-target_include_directories(test_capacity PRIVATE ${PROJECT_SOURCE_DIR}/src ${CMAKE_CURRENT_SOURCE_DIR})
-target_compile_options(test_capacity PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
-target_link_libraries(test_capacity PRIVATE cs_scene_small)
-add_test(NAME test_capacity COMMAND test_capacity)
+cs_add_test(test_capacity LIBS cs_scene_small)
 
 # The node's config file reader (firmware/); checks the shipped config/coneslam.ini against the defaults.
 if(TARGET coneslam_fwconfig)
@@ -71,16 +85,10 @@ if(TARGET coneslam_fwconfig)
 endif()
 
 # The EKF shim driven from numpy (harness/tests/test_ekf_reference.py runs it).
-add_executable(ekf_probe ekf_probe.c)
-target_include_directories(ekf_probe PRIVATE ${PROJECT_SOURCE_DIR}/src)
-target_compile_options(ekf_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
-target_link_libraries(ekf_probe PRIVATE coneslam_core)
+cs_add_probe(ekf_probe coneslam_core)
 
 # The back-end smoother driven from scipy (harness/tests/test_backend_reference.py runs it).
-add_executable(backend_probe backend_probe.c)
-target_include_directories(backend_probe PRIVATE ${PROJECT_SOURCE_DIR}/src)
-target_compile_options(backend_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
-target_link_libraries(backend_probe PRIVATE coneslam_core)
+cs_add_probe(backend_probe coneslam_core)
 
 # ---- dds (firmware/cs_dds.c) ------------------------------------------------------------------------
 if(TARGET coneslam_dds)
@@ -93,10 +101,7 @@ if(TARGET coneslam_dds)
   cs_add_test(test_cdr_wire)
   target_link_libraries(test_cdr_wire PRIVATE coneslam_dds)
   # The interop probe driven by harness/tests/test_dds.py (a build target, not a ctest).
-  add_executable(dds_probe dds_probe.c)
-  target_include_directories(dds_probe PRIVATE ${PROJECT_SOURCE_DIR}/src)
-  target_compile_options(dds_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
-  target_link_libraries(dds_probe PRIVATE coneslam_dds)
+  cs_add_probe(dds_probe coneslam_dds)
   if(CS_SANITIZE)
     # The sanitizers own the allocator: no malloc interposition (the probe then reports no counts).
     target_compile_definitions(dds_probe PRIVATE CS_PROBE_NO_ALLOC_COUNT)
@@ -112,30 +117,19 @@ if(TARGET coneslam_fw)
   target_compile_definitions(test_mapfile PRIVATE CS_TRACKS_DIR="${PROJECT_SOURCE_DIR}/tracks")
   # The checkpoint writer thread's case, on its own: threads spin without progress under qemu-user
   # (docs/platform.md), so scripts/cross-build.sh leaves this one out of the aarch64 run, as test_dds.
-  add_executable(test_checkpoint test_mapfile.c)
-  target_include_directories(test_checkpoint PRIVATE ${PROJECT_SOURCE_DIR}/src ${CMAKE_CURRENT_SOURCE_DIR})
-  target_compile_options(test_checkpoint PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS} -Wno-unused-function)
-  target_link_libraries(test_checkpoint PRIVATE coneslam_core m coneslam_fw)
+  cs_add_test(test_checkpoint SOURCE test_mapfile.c LIBS coneslam_core m coneslam_fw)
+  target_compile_options(test_checkpoint PRIVATE -Wno-unused-function)
   target_compile_definitions(test_checkpoint PRIVATE CS_TRACKS_DIR="${PROJECT_SOURCE_DIR}/tracks" CS_TEST_THREAD_ONLY=1)
-  add_test(NAME test_checkpoint COMMAND test_checkpoint)
 endif()
 
 # The public API's error contract (every "Returns:" code provoked), against a core with CS_ASSERT
 # compiled in (src/cs_assert.h): the checked build the assert policy names.
 cs_core_library(coneslam_core_checked CS_ASSERTS=1)
-add_executable(test_contract test_contract.c)
-target_include_directories(test_contract PRIVATE ${PROJECT_SOURCE_DIR}/src ${CMAKE_CURRENT_SOURCE_DIR})
-target_compile_options(test_contract PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
-target_link_libraries(test_contract PRIVATE coneslam_core_checked m)
-add_test(NAME test_contract COMMAND test_contract)
+cs_add_test(test_contract LIBS coneslam_core_checked m)
 
 # The clip counters (pool exhaustion, candidate and visible-set truncation) against the checked core.
 cs_scene_library(cs_scene_checked coneslam_core_checked)
-add_executable(test_clip_counters test_clip_counters.c)
-target_include_directories(test_clip_counters PRIVATE ${PROJECT_SOURCE_DIR}/src ${CMAKE_CURRENT_SOURCE_DIR})
-target_compile_options(test_clip_counters PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
-target_link_libraries(test_clip_counters PRIVATE cs_scene_checked)
-add_test(NAME test_clip_counters COMMAND test_clip_counters)
+cs_add_test(test_clip_counters LIBS cs_scene_checked)
 
 # Status.lap as cs_dds_status_fill sets it (firmware/cs_dds.c): 0 before the lap closure, 1 after.
 if(TARGET coneslam_dds)
