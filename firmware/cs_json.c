@@ -73,6 +73,17 @@ static bool parse_string_body(parser_t *p, uint32_t *start, uint32_t *end) {
     return fail(p, "unterminated string");
 }
 
+/* Past a run of decimal digits; returns how many there were. */
+static size_t skip_digits(parser_t *p) {
+    const char *t = p->doc->text;
+    size_t n = p->doc->len;
+    size_t start = p->pos;
+    while (p->pos < n && t[p->pos] >= '0' && t[p->pos] <= '9') {
+        p->pos++;
+    }
+    return p->pos - start;
+}
+
 static bool parse_number(parser_t *p) {
     const char *t = p->doc->text;
     size_t n = p->doc->len;
@@ -85,19 +96,13 @@ static bool parse_number(parser_t *p) {
     if (t[p->pos] == '0') {
         p->pos++;
     } else if (t[p->pos] >= '1' && t[p->pos] <= '9') {
-        while (p->pos < n && t[p->pos] >= '0' && t[p->pos] <= '9') {
-            p->pos++;
-        }
+        (void)skip_digits(p);
     } else {
         return fail(p, "bad number");
     }
     if (p->pos < n && t[p->pos] == '.') {
         p->pos++;
-        size_t d = p->pos;
-        while (p->pos < n && t[p->pos] >= '0' && t[p->pos] <= '9') {
-            p->pos++;
-        }
-        if (p->pos == d) {
+        if (skip_digits(p) == 0) {
             return fail(p, "bad number");
         }
     }
@@ -106,11 +111,7 @@ static bool parse_number(parser_t *p) {
         if (p->pos < n && (t[p->pos] == '+' || t[p->pos] == '-')) {
             p->pos++;
         }
-        size_t d = p->pos;
-        while (p->pos < n && t[p->pos] >= '0' && t[p->pos] <= '9') {
-            p->pos++;
-        }
-        if (p->pos == d) {
+        if (skip_digits(p) == 0) {
             return fail(p, "bad number");
         }
     }
