@@ -2,6 +2,7 @@
 
 #include <math.h>
 
+#include "cs_grid.h"
 #include "cs_math.h"
 
 static bool finite(double v) {
@@ -220,6 +221,32 @@ double cs_assoc_search_radius_m(const cs_params_t *p, double range_m, double pos
     double r = p->assoc_search_radius_m + 3.0 * spread;
     double cap = 4.0 * p->assoc_search_radius_m; /* bounds the grid cells one query visits */
     return r < cap ? r : cap;
+}
+
+uint32_t cs_assoc_candidates(const cs_params_t *p, const cs_grid_t *grid, const cs_pose_t *pose, double sin_yaw,
+                             double cos_yaw, const cs_obs_t *o, double pose_var_xy_m2, double pose_var_yaw_rad2,
+                             uint32_t *cand, cs_counters_t *counters) {
+    bool overflow;
+    double wx = pose->x_m + cos_yaw * o->x_m - sin_yaw * o->y_m;
+    double wy = pose->y_m + sin_yaw * o->x_m + cos_yaw * o->y_m;
+    uint32_t n = cs_grid_query(grid, wx, wy, cs_assoc_search_radius_m(p, o->range_m, pose_var_xy_m2, pose_var_yaw_rad2),
+                               cand, CS_MAX_CANDIDATES, &overflow);
+    if (overflow) {
+        counters->candidates_truncated++;
+    }
+    return n;
+}
+
+uint32_t cs_assoc_visible(const cs_params_t *p, const cs_grid_t *grid, const cs_pose_t *pose, uint32_t *visible,
+                          cs_counters_t *counters) {
+    bool overflow;
+    uint32_t n = cs_grid_query(grid, pose->x_m, pose->y_m,
+                               p->obs_max_range_m * p->lm_visible_margin + p->assoc_search_radius_m, visible,
+                               CS_MAX_VISIBLE, &overflow);
+    if (overflow) {
+        counters->visible_truncated++;
+    }
+    return n;
 }
 
 void cs_vis_init(const cs_params_t *p, const cs_pose_t *pose, cs_vis_t *vis) {

@@ -44,6 +44,17 @@ void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *
  * (pose_var_xy_m2 = var x + var y), capped at four times the base. */
 double cs_assoc_search_radius_m(const cs_params_t *p, double range_m, double pose_var_xy_m2, double pose_var_yaw_rad2);
 
+/* Both filters' candidate search, once a frame from one pose (its yaw as sin_yaw, cos_yaw): the slots
+ * of grid within the search radius of observation o's world position, at most CS_MAX_CANDIDATES into
+ * cand; a longer list counts candidates_truncated. Returns how many were written. */
+uint32_t cs_assoc_candidates(const cs_params_t *p, const cs_grid_t *grid, const cs_pose_t *pose, double sin_yaw,
+                             double cos_yaw, const cs_obs_t *o, double pose_var_xy_m2, double pose_var_yaw_rad2,
+                             uint32_t *cand, cs_counters_t *counters);
+/* The slots of grid that may be visible from pose (the range limit widened by lm_visible_margin plus the
+ * search radius), at most CS_MAX_VISIBLE into visible; a longer list counts visible_truncated. */
+uint32_t cs_assoc_visible(const cs_params_t *p, const cs_grid_t *grid, const cs_pose_t *pose, uint32_t *visible,
+                          cs_counters_t *counters);
+
 /* Whether a landmark at (mx, my) should have been seen from pose: inside lm_visible_margin of the
  * range limits and of the field of view. */
 bool cs_lm_visible(const cs_params_t *p, const cs_pose_t *pose, double mx_m, double my_m);

@@ -530,17 +530,11 @@ static uint32_t build_pairs(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_obs
     cs_pose_t pose = pose_of(e);
     double sn, cn;
     cs_sincos(pose.yaw_rad, &sn, &cn);
-    bool overflow;
     uint32_t n_pairs = 0;
     double var_xy = p_at(e, 0, 0) + p_at(e, 1, 1), var_yaw = p_at(e, 2, 2);
     for (uint32_t k = 0; k < n_obs; k++) {
-        double wx = pose.x_m + cn * obs[k].x_m - sn * obs[k].y_m;
-        double wy = pose.y_m + sn * obs[k].x_m + cn * obs[k].y_m;
-        e->n_cand[k] = cs_grid_query(&e->grid, wx, wy, cs_assoc_search_radius_m(p, obs[k].range_m, var_xy, var_yaw),
-                                     e->cand[k], CS_MAX_CANDIDATES, &overflow);
-        if (overflow) {
-            slam->counters.candidates_truncated++;
-        }
+        e->n_cand[k] = cs_assoc_candidates(p, &e->grid, &pose, sn, cn, &obs[k], var_xy, var_yaw, e->cand[k],
+                                           &slam->counters);
         sc->min_d2[k] = HUGE_VAL;
         for (uint32_t c = 0; c < e->n_cand[k]; c++) {
             uint32_t slot = e->cand[k][c];
@@ -561,12 +555,7 @@ static uint32_t build_pairs(cs_slam_t *slam, const cs_obs_t *obs, uint32_t n_obs
             }
         }
     }
-    e->n_visible = cs_grid_query(&e->grid, pose.x_m, pose.y_m,
-                                 p->obs_max_range_m * p->lm_visible_margin + p->assoc_search_radius_m, e->visible,
-                                 CS_MAX_VISIBLE, &overflow);
-    if (overflow) {
-        slam->counters.visible_truncated++;
-    }
+    e->n_visible = cs_assoc_visible(p, &e->grid, &pose, e->visible, &slam->counters);
     return n_pairs;
 }
 

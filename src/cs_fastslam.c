@@ -699,16 +699,10 @@ static cs_pose_t frame_candidates(cs_slam_t *slam, const cs_motion_t *motion, co
     cs_pose_t mean = cs_pose_apply(live(fs)[fs->best].pose, motion);
     double s, c;
     cs_sincos(mean.yaw_rad, &s, &c);
-    bool overflow;
     double var_xy = slam->estimate.cov[0][0] + slam->estimate.cov[1][1], var_yaw = slam->estimate.cov[2][2];
     for (uint32_t k = 0; k < n_obs; k++) {
-        double wx = mean.x_m + c * obs[k].x_m - s * obs[k].y_m;
-        double wy = mean.y_m + s * obs[k].x_m + c * obs[k].y_m;
-        fs->n_cand[k] = cs_grid_query(&fs->grid, wx, wy, cs_assoc_search_radius_m(p, obs[k].range_m, var_xy, var_yaw),
-                                      fs->cand[k], CS_MAX_CANDIDATES, &overflow);
-        if (overflow) {
-            slam->counters.candidates_truncated++;
-        }
+        fs->n_cand[k] = cs_assoc_candidates(p, &fs->grid, &mean, s, c, &obs[k], var_xy, var_yaw, fs->cand[k],
+                                            &slam->counters);
         fs->new_slot[k] = CS_SLOT_NONE;
         /* From a particle's own pose: the base radius plus sqrt(new_landmark_chi2) cross-range sigmas,
          * so every landmark that could stop this detection founding a new one is still looked at. */
@@ -716,12 +710,7 @@ static cs_pose_t frame_candidates(cs_slam_t *slam, const cs_motion_t *motion, co
                     cs_sqrt(p->new_landmark_chi2) * obs[k].range_m * p->obs_sigma_bearing_rad;
         fs->cand_r2_m2[k] = rk * rk;
     }
-    fs->n_visible = cs_grid_query(&fs->grid, mean.x_m, mean.y_m,
-                                  p->obs_max_range_m * p->lm_visible_margin + p->assoc_search_radius_m, fs->visible,
-                                  CS_MAX_VISIBLE, &overflow);
-    if (overflow) {
-        slam->counters.visible_truncated++;
-    }
+    fs->n_visible = cs_assoc_visible(p, &fs->grid, &mean, fs->visible, &slam->counters);
     return mean;
 }
 
