@@ -675,6 +675,36 @@ void cs_ekf_update(cs_slam_t *slam, const cs_motion_t *motion, const cs_obs_t *o
     set_estimate(slam);
 }
 
+static void p_set(cs_ekf_t *e, uint32_t r, uint32_t c, double v) {
+    if (r >= c) {
+        e->P[(size_t)r * CS_EKF_DIM + c] = v;
+    } else {
+        e->P[(size_t)c * CS_EKF_DIM + r] = v;
+    }
+}
+
+void cs_ekf_move_pose(cs_slam_t *slam, double rot_rad, double tx_m, double ty_m) {
+    cs_ekf_t *e = &slam->u.ekf;
+    double s, c;
+    cs_sincos(rot_rad, &s, &c);
+    double px = e->x[0], py = e->x[1];
+    e->x[0] = c * px - s * py + tx_m;
+    e->x[1] = s * px + c * py + ty_m;
+    e->x[2] = cs_wrap_pi(e->x[2] + rot_rad);
+    /* P' = J P J^T with J = R(rot) on the position rows: the position's columns rotate, then its block. */
+    uint32_t dim = dim_of(e);
+    for (uint32_t k = 2; k < dim; k++) {
+        double a = p_at(e, 0, k), b = p_at(e, 1, k);
+        p_set(e, 0, k, c * a - s * b);
+        p_set(e, 1, k, s * a + c * b);
+    }
+    double xx = p_at(e, 0, 0), xy = p_at(e, 0, 1), yy = p_at(e, 1, 1);
+    p_set(e, 0, 0, c * c * xx - 2.0 * c * s * xy + s * s * yy);
+    p_set(e, 1, 1, s * s * xx + 2.0 * c * s * xy + c * c * yy);
+    p_set(e, 0, 1, c * s * (xx - yy) + (c * c - s * s) * xy);
+    set_estimate(slam);
+}
+
 bool cs_ekf_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out) {
     const cs_ekf_t *e = &slam->u.ekf;
     if (!in_use(e, slot)) {

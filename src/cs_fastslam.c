@@ -794,6 +794,21 @@ bool cs_fs_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out) {
     return true;
 }
 
+void cs_fs_move_pose(cs_slam_t *slam, double rot_rad, double tx_m, double ty_m) {
+    cs_fastslam_t *fs = &slam->u.fs;
+    cs_particle_t *pt = live(fs);
+    double s, c;
+    cs_sincos(rot_rad, &s, &c);
+    for (uint32_t i = 0; i < fs->n_particles; i++) {
+        cs_pose_t *x = &pt[i].pose;
+        double px = x->x_m, py = x->y_m;
+        x->x_m = c * px - s * py + tx_m;
+        x->y_m = s * px + c * py + ty_m;
+        x->yaw_rad = cs_wrap_pi(x->yaw_rad + rot_rad);
+    }
+    estimate(slam);
+}
+
 cs_pose_t cs_fs_best_pose(const cs_slam_t *slam) {
     const cs_fastslam_t *fs = &slam->u.fs;
     return live_c(fs)[fs->best].pose;

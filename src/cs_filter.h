@@ -32,6 +32,11 @@ cs_pose_t cs_filter_map_pose(const cs_slam_t *slam);
 const cs_grid_t *cs_filter_grid(const cs_slam_t *slam);
 bool cs_filter_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out);
 cs_pose_t cs_fs_best_pose(const cs_slam_t *slam);
+/* Moves the filter's pose (every particle's; the EKF's pose mean and its covariance rotated) by the
+ * rigid transform world' = R(rot) world + t, its map untouched: a re-localisation on the map. */
+void cs_filter_move_pose(cs_slam_t *slam, double rot_rad, double tx_m, double ty_m);
+void cs_fs_move_pose(cs_slam_t *slam, double rot_rad, double tx_m, double ty_m);
+void cs_ekf_move_pose(cs_slam_t *slam, double rot_rad, double tx_m, double ty_m);
 
 #define CS_MAGIC 0x43534c4du /* "CSLM" */
 

@@ -135,6 +135,8 @@ static const cs_param_info_t k_table[] = {
         "prior sigma of the heading-per-metre residual on top of the online calibration (likewise)"),
     P_U("backend", be_heading_fix, "1", 1.0, 0.0, 1.0,
         "1: re-correct each stretch's heading with the gyro bias as known at the solve (docs/backend.md)"),
+    P_U("backend", be_closure_jump, "1", 1.0, 0.0, 1.0,
+        "1: an accepted closure moves the filter's pose by the closure's correction at once (docs/backend.md)"),
     P_D("backend", be_speed_scale_sigma, "1", 0.02, 1e-6, 1.0, "prior sigma of the distance-scale residual"),
     P_D("backend", be_slip_sigma_pmps2, "1/(m/s^2)", 0.01, 1e-6, 1.0,
         "prior sigma of the wheel slip the back-end estimates (distance over-read per m/s^2 of acceleration)"),

@@ -75,6 +75,14 @@ cs_pose_t cs_filter_map_pose(const cs_slam_t *slam) {
     return slam->algorithm == CS_ALGO_EKF ? slam->estimate.pose : cs_fs_best_pose(slam);
 }
 
+void cs_filter_move_pose(cs_slam_t *slam, double rot_rad, double tx_m, double ty_m) {
+    if (slam->algorithm == CS_ALGO_EKF) {
+        cs_ekf_move_pose(slam, rot_rad, tx_m, ty_m);
+    } else {
+        cs_fs_move_pose(slam, rot_rad, tx_m, ty_m);
+    }
+}
+
 const cs_grid_t *cs_filter_grid(const cs_slam_t *slam) {
     return slam->algorithm == CS_ALGO_EKF ? &slam->u.ekf.grid : &slam->u.fs.grid;
 }

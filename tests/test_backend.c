@@ -4,10 +4,12 @@
  * the slice size. */
 #include <math.h>
 #include <stdlib.h>
+#include <string.h>
 
 #include "backend/cs_be.h"
 #include "backend/cs_sky.h"
 #include "coneslam/cs_slam.h"
+#include "cs_filter.h"
 #include "cs_math.h"
 #include "cs_scene.h"
 #include "cs_motion.h"
@@ -391,6 +393,81 @@ static void a_lap_ending_at_rest_is_closed(void) {
     CS_CHECK_EQ_INT(closures(), 1);
 }
 
+/* A lap on which the filter's pose drifts 1.5 m and 1.2 degrees off between half a lap and 0.9 lap: the car comes back to the start metres from where the filter thinks it is. The accepted closure moves the filter's pose by its correction at once (be_closure_jump),
+ * so that while the solve runs the next lap meets the cones mapped at its start instead of founding
+ * them again from the drifted pose; the adoption afterwards takes the jump out of what it carries over. */
+typedef struct {
+    bool seen_closing;
+    double closing_err_m; /* pose error at the first frame in CLOSING */
+    double max_closing_err_m;
+} jump_probe_t;
+
+static void jump_cb(void *ctx, const cs_slam_t *slam, cs_time_us_t stamp_us, const cs_pose_t *truth, uint32_t n_cones) {
+    (void)stamp_us, (void)n_cones;
+    jump_probe_t *jp = ctx;
+    double travel = slam->be.kf[slam->be.n_kf - 1].travel_m, lap = 2.0 * CS_PI * g_ring.cfg.centre_radius_m;
+    if (travel > 0.5 * lap && travel < 0.9 * lap) {
+        /* 1.5 m and 1.2 degrees over 0.4 lap, a step per frame (the test's own filter: it may move it). Not
+         * near the cone spacing (3 m): a ring shifted by one spacing matches itself, and the search refuses
+         * that closure as ambiguous, as it should. */
+        double f = 1.0 / (0.4 * lap / (g_ring.cfg.speed_mps / g_ring.cfg.frame_hz));
+        cs_filter_move_pose((cs_slam_t *)slam, 0.021 * f, 1.2 * f, -0.9 * f);
+    }
+    if (slam->be.status.mode != CS_MODE_CLOSING) {
+        return;
+    }
+    cs_pose_estimate_t e;
+    CS_IGNORE(cs_slam_get_pose(slam, &e));
+    double err = hypot(e.pose.x_m - truth->x_m, e.pose.y_m - truth->y_m);
+    if (!jp->seen_closing) {
+        jp->seen_closing = true;
+        jp->closing_err_m = err;
+    }
+    jp->max_closing_err_m = err > jp->max_closing_err_m ? err : jp->max_closing_err_m;
+}
+
+static void closure_jump_run(cs_algorithm_t algo, uint32_t jump, jump_probe_t *jp, cs_scene_map_check_t *mc,
+                             cs_backend_status_t *st) {
+    cs_scene_config_t cfg;
+    cs_scene_default_config(&cfg);
+    cfg.centre_radius_m = 25.0;
+    cfg.laps = 1.6;
+    cs_scene_build(&g_ring, &cfg);
+    cs_params_t p;
+    cs_scene_params(&g_ring, &p);
+    p.be_closure_jump = jump;
+    CS_REQUIRE(cs_slam_init(&g_slam, algo, &p, g_ring.start, 5) == CS_OK);
+    memset(jp, 0, sizeof *jp);
+    (void)cs_scene_run(&g_ring, &g_slam, jump_cb, jp, NULL, NULL, 0);
+    CS_CHECK_EQ_INT(cs_slam_finish(&g_slam), CS_OK);
+    CS_CHECK_EQ_INT(cs_slam_backend_status(&g_slam, st), CS_OK);
+    cs_scene_check_map(&g_ring, &g_slam, 0.5, mc);
+}
+
+static void closure_jump_puts_the_filter_on_the_start_map(void) {
+    for (int a = 0; a < 2; a++) {
+        cs_algorithm_t algo = a == 0 ? CS_ALGO_FASTSLAM2 : CS_ALGO_EKF;
+        jump_probe_t off, on;
+        cs_scene_map_check_t moff, mon;
+        cs_backend_status_t soff, son;
+        closure_jump_run(algo, 0, &off, &moff, &soff);
+        closure_jump_run(algo, 1, &on, &mon, &son);
+        printf("  %s: closure shift %.2f m; pose error while solving (first/worst) without the jump %.2f/%.2f m, "
+               "with it %.2f/%.2f m; map within 0.5 m %u/%u (%u duplicates) and %u/%u (%u)\n",
+               a == 0 ? "fastslam2" : "ekf", son.closure_shift_m, off.closing_err_m, off.max_closing_err_m,
+               on.closing_err_m, on.max_closing_err_m, moff.matched, g_ring.n_cones, moff.duplicates, mon.matched,
+               g_ring.n_cones, mon.duplicates);
+        CS_CHECK_EQ_INT(son.closures_accepted, 1);
+        CS_CHECK(on.seen_closing);
+        CS_CHECK(son.closure_shift_m > 1.0);
+        CS_CHECK(off.closing_err_m > 1.0);
+        CS_CHECK(on.max_closing_err_m < 0.3);
+        CS_CHECK(mon.matched >= moff.matched);
+        CS_CHECK_EQ_INT(mon.duplicates, 0);
+    }
+}
+
 CS_TEST_MAIN(CS_CASE(factor_jacobians_match_numerical), CS_CASE(profile_cholesky_matches_dense_solve),
              CS_CASE(smoother_recovers_a_known_lap), CS_CASE(slices_give_the_same_bits),
-             CS_CASE(heading_fix_undoes_an_early_bias_error), CS_CASE(a_lap_ending_at_rest_is_closed))
+             CS_CASE(heading_fix_undoes_an_early_bias_error), CS_CASE(a_lap_ending_at_rest_is_closed),
+             CS_CASE(closure_jump_puts_the_filter_on_the_start_map))

@@ -111,7 +111,8 @@ typedef struct {
     double be_huber_k;           /* range-bearing factors: Huber threshold in sigmas */
     double be_gyro_bias_sigma_radps; /* prior sigmas of the calibration residuals the back-end estimates */
     double be_curvature_sigma_radpm;
-    uint32_t be_heading_fix; /* 1: each stretch's heading re-corrected with the gyro bias known at the solve */
+    uint32_t be_heading_fix;  /* 1: each stretch's heading re-corrected with the gyro bias known at the solve */
+    uint32_t be_closure_jump; /* 1: an accepted closure moves the filter's pose onto the start's cones at once */
     double be_speed_scale_sigma;
     double be_slip_sigma_pmps2;
     double be_merge_radius_m;        /* after the solve, cones of one colour this close are one cone */

@@ -378,6 +378,11 @@ typedef struct {
     uint32_t out_lm[CS_BE_MAX_LANDMARKS]; /* ... and the record cone of each entry */
     double lap_travel_m;                  /* driving from the stored cones' first sighting to the closure */
     double next_solve_travel_m;           /* the record is solved again once the car has driven this far */
+    /* The closure's correction applied to the filter's pose when the closure was accepted (world' =
+     * R(jump_rot) world + jump_t): keyframes from jump_kf on were recorded in the moved frame. */
+    bool jumped;
+    uint32_t jump_kf;
+    double jump_rot_rad, jump_tx_m, jump_ty_m;
     cs_backend_status_t status;
 } cs_be_t;
 

@@ -43,6 +43,9 @@ void cs_be_init(cs_slam_t *slam, cs_pose_t start) {
     be->merged_n = 0;
     be->lap_travel_m = 0.0;
     be->next_solve_travel_m = 0.0;
+    be->jumped = false;
+    be->jump_kf = 0;
+    be->jump_rot_rad = be->jump_tx_m = be->jump_ty_m = 0.0;
     be->status.keyframes = 1;
 }
 
@@ -233,14 +236,40 @@ static void reanchor(const cs_be_kf_t *last, double *x_m, double *y_m) {
     *y_m = last->pose.y_m + s1 * lx + c1 * ly;
 }
 
+/* A point or pose of the filter's frame after the closure's jump taken back to the frame before it
+ * (the one the solve's keyframes were recorded in). */
+static void unjump_point(const cs_be_t *be, double *x_m, double *y_m) {
+    double s, c;
+    cs_sincos(be->jump_rot_rad, &s, &c);
+    double dx = *x_m - be->jump_tx_m, dy = *y_m - be->jump_ty_m;
+    *x_m = c * dx + s * dy;
+    *y_m = -s * dx + c * dy;
+}
+
+/* The jump came after keyframe k was recorded: what was recorded after it is in the moved frame. */
+static bool jumped_since(const cs_be_t *be, const cs_be_kf_t *k) {
+    return be->jumped && (uint32_t)(k - be->kf) < be->jump_kf;
+}
+
+static void unjump_pose(const cs_be_t *be, cs_pose_t *x) {
+    unjump_point(be, &x->x_m, &x->y_m);
+    x->yaw_rad = cs_wrap_pi(x->yaw_rad - be->jump_rot_rad);
+}
+
 static void carry_unsolved(cs_be_t *be, const cs_be_kf_t *last) {
     double dyaw = cs_wrap_pi(last->pose.yaw_rad - last->fe_pose.yaw_rad);
     for (uint32_t k = be->s_kf; k < be->n_kf; k++) {
         cs_pose_t *x = &be->kf[k].pose;
+        if (jumped_since(be, last) && k >= be->jump_kf) {
+            unjump_pose(be, x);
+        }
         reanchor(last, &x->x_m, &x->y_m);
         x->yaw_rad = cs_wrap_pi(x->yaw_rad + dyaw);
     }
     for (uint32_t i = be->s_lm; i < be->n_lm; i++) {
+        if (jumped_since(be, last) && be->lm[i].first_kf >= be->jump_kf) {
+            unjump_point(be, &be->lm[i].x_m, &be->lm[i].y_m);
+        }
         reanchor(last, &be->lm[i].x_m, &be->lm[i].y_m);
     }
 }
@@ -251,6 +280,9 @@ static void adopt(cs_slam_t *slam, cs_time_us_t stamp_us) {
     /* The pose: the solved last keyframe, moved on by what the filter drove since it. */
     const cs_be_kf_t *k = &be->kf[be->s_kf - 1];
     cs_pose_t now = cs_filter_map_pose(slam);
+    if (jumped_since(be, k)) {
+        unjump_pose(be, &now);
+    }
     double s, c;
     cs_sincos(k->fe_pose.yaw_rad, &s, &c);
     cs_motion_t d;
@@ -272,6 +304,7 @@ static void adopt(cs_slam_t *slam, cs_time_us_t stamp_us) {
         cs_fs_adopt(slam, &est, be->out, n, fix);
     }
     relink(slam, n);
+    be->jumped = false;
     be->status.mode = fix ? CS_MODE_LOCALISING : CS_MODE_MAPPING;
     be->status.adopted_stamp_us = stamp_us;
     be->status.adoptions++;
@@ -293,12 +326,32 @@ static void start_resolve(cs_slam_t *slam) {
 /* Slices of the per-frame size a finish may take: a 1000-cone lap's solve takes ~600, a re-solve fewer. */
 #define FINISH_MAX_SLICES 100000u
 
+/* The closure's correction (about the last keyframe: q = pivot + R(rot) (p - pivot) + t) applied to the
+ * filter's pose at once, so that the next lap's detections meet the cones mapped at its start while the
+ * solve runs, instead of founding them again from the drifted pose. */
+static void jump(cs_slam_t *slam, double rot_rad, double tx_m, double ty_m) {
+    cs_be_t *be = &slam->be;
+    if (!slam->params.be_closure_jump || (rot_rad == 0.0 && tx_m == 0.0 && ty_m == 0.0)) {
+        return;
+    }
+    const cs_pose_t *pivot = &be->kf[be->n_kf - 1].fe_pose;
+    double s, c;
+    cs_sincos(rot_rad, &s, &c);
+    be->jump_rot_rad = rot_rad;
+    be->jump_tx_m = pivot->x_m + tx_m - (c * pivot->x_m - s * pivot->y_m);
+    be->jump_ty_m = pivot->y_m + ty_m - (s * pivot->x_m + c * pivot->y_m);
+    be->jump_kf = be->n_kf;
+    be->jumped = true;
+    cs_filter_move_pose(slam, be->jump_rot_rad, be->jump_tx_m, be->jump_ty_m);
+}
+
 /* The closure search as this frame's work; an accepted closure's solve starts with the next frame. */
 static void search(cs_slam_t *slam) {
     cs_be_t *be = &slam->be;
     be->close_countdown = SEARCH_EVERY_KF - 1u;
     double rot, tx, ty;
     if (cs_be_closure_search(slam, &rot, &tx, &ty)) {
+        jump(slam, rot, tx, ty);
         start_solve(slam, rot, tx, ty);
     }
 }
