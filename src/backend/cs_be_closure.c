@@ -234,6 +234,14 @@ static uint32_t conflicts(const cs_params_t *p, const cs_pose_t *pivot, const hy
     return n;
 }
 
+/* A hypothesis the acceptance test itself would take, residual and colours alike: only such a one is a
+ * rival. A shift by one cone spacing along a straight matches about as many cones of each side as the
+ * true one, but carries the start's big orange cones onto blue and yellow ones (conflicts). */
+static bool plausible(const cs_params_t *p, const cs_pose_t *pivot, const hypothesis_t *h, const cone_t *loc,
+                      uint32_t nl, const cone_t *sto, uint32_t ns, const uint32_t *pair_of_local) {
+    return h->rms_m <= p->closure_max_rms_m && 4u * conflicts(p, pivot, h, loc, nl, sto, ns, pair_of_local) <= h->n;
+}
+
 /* Refines the TOP_CELLS most-voted cells: match, fit, match again, fit again. */
 static uint32_t refine(cs_be_t *be, const cs_params_t *p, const cs_pose_t *pivot, const cone_t *loc, uint32_t nl,
                        const cone_t *sto, uint32_t ns, uint32_t n_rot, hypothesis_t *hyp, uint32_t *pairs) {
@@ -353,7 +361,8 @@ bool cs_be_closure_search(cs_slam_t *slam, double *rot_rad, double *tx_m, double
     uint32_t rival = 0;
     for (uint32_t h = 0; h < nh; h++) {
         double dx = hyp[h].tx_m - hyp[best].tx_m, dy = hyp[h].ty_m - hyp[best].ty_m;
-        if (dx * dx + dy * dy >= 1.5 * 1.5 && hyp[h].n > rival) {
+        if (dx * dx + dy * dy >= 1.5 * 1.5 && hyp[h].n > rival &&
+            plausible(p, pivot, &hyp[h], loc, nl, sto, ns, &pairs[(size_t)h * CS_BE_CLOSE_LOCAL])) {
             rival = hyp[h].n;
         }
     }
