@@ -67,26 +67,18 @@ endfunction()
 
 cs_core_library(coneslam_core)
 
-if(CS_BUILD_FIRMWARE)
-  add_subdirectory(firmware)
-endif()
+# enable_testing() before fuzz/ and tests/: both register ctest tests (fuzz/ its corpus replays).
 if(CS_BUILD_TESTS)
   enable_testing()
-endif()
-if(CS_BUILD_FIRMWARE)
-  add_subdirectory(fuzz)
-endif()
-if(CS_BUILD_TESTS)
-  enable_testing()
-  add_subdirectory(tests)
-endif()
-if(CS_BUILD_BENCH)
-  add_subdirectory(bench)
 endif()
 
-# ---- install + package (CPack .deb; the arm64 one is what goes on the Jetson) ----------------------
+# ---- the node (firmware/), its fuzz targets, and what the package installs -----------------------
+# fuzz/ builds on the node's decoders, so it comes with the node. install + package: CPack .deb; the
+# arm64 one is what goes on the Jetson.
 include(GNUInstallDirs)
 if(CS_BUILD_FIRMWARE)
+  add_subdirectory(firmware)
+  add_subdirectory(fuzz)
   install(TARGETS coneslam-node RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
   install(FILES config/coneslam.ini DESTINATION /etc/coneslam)
   install(FILES firmware/can/ADSDV_2021_VCU_AI_interface_v2.dbc firmware/can/PCAN-GPS_for_ADS-DV.dbc
@@ -96,6 +88,14 @@ if(CS_BUILD_FIRMWARE)
   install(PROGRAMS deploy/can-up DESTINATION /usr/lib/coneslam)
   install(FILES README.md DESTINATION ${CMAKE_INSTALL_DOCDIR})
 endif()
+# tests/ after firmware/: it adds the node's tests only where the node's targets exist.
+if(CS_BUILD_TESTS)
+  add_subdirectory(tests)
+endif()
+if(CS_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()
+
 set(CPACK_GENERATOR DEB)
 set(CPACK_PACKAGE_NAME coneslam)
 set(CPACK_PACKAGE_VERSION ${PROJECT_VERSION})

@@ -1,34 +1,52 @@
-# node
+# The node, one sub-folder per part (docs/architecture.md, "The parts"):
+#   config/     coneslam_fwconfig    the config file reader (INI via inih), at start-up only
+#   can/        coneslam_cancodec    the DBCs and the codec generated from them (can/gen/)
+#               coneslam_fw          + cs_can_odom: CAN frame -> odometry sample
+#   loop/       coneslam_fw          the one loop body (live and replay), latency histograms, health word
+#   replay/     coneslam_fw          the replay adapter (can.log, cones.jsonl, meta.json) and its JSON reader
+#   output/     coneslam_fw          the file outputs (map.csv, poses.csv, ..., stats.json)
+#   persist/    coneslam_fw          the map file / checkpoint format and the checkpoint writer thread
+#   socketcan/  coneslam_socketcan   the live CAN adapter
+#   dds/        coneslam_dds(_types) the Cyclone DDS adapter and the types generated from dds/idl/
+#   node/       coneslam-node        main, the node's static state and the live loop
+# Each target exports the folders of the headers it offers, so sources include "cs_<part>.h" by name.
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(INIH REQUIRED IMPORTED_TARGET inih)
 
-# ---- config file reader: INI (inih) -> cs_node_config_t, at start-up only ---------------------------
-add_library(coneslam_fwconfig STATIC cs_config_file.c)
-target_include_directories(coneslam_fwconfig PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+# ---- config/: INI (inih) -> cs_node_config_t, at start-up only ------------------------------------
+# Its header uses the health word's config type (loop/cs_health.h), hence loop/ too.
+add_library(coneslam_fwconfig STATIC config/cs_config_file.c)
+target_include_directories(coneslam_fwconfig PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/config ${CMAKE_CURRENT_SOURCE_DIR}/loop)
 target_compile_options(coneslam_fwconfig PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
 target_link_libraries(coneslam_fwconfig PUBLIC coneslam_core PRIVATE PkgConfig::INIH)
 
-# ---- the node -------------------------------------------------------------------------------------
-# The CAN codec generated from the DBC (scripts/gen_can_codec.py; committed, regenerated and diffed by
-# a test). Generated code keeps its own warnings policy: it is not ours to edit.
+# ---- can/gen/: the CAN codec generated from the DBC -----------------------------------------------
+# scripts/gen_can_codec.py; committed, regenerated and diffed by a test. Generated code keeps its own
+# warnings policy: it is not ours to edit.
 add_library(coneslam_cancodec STATIC can/gen/adsdv_2021_vcu_ai_interface_v2.c)
-target_include_directories(coneslam_cancodec PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_include_directories(coneslam_cancodec PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/can/gen)
 target_compile_options(coneslam_cancodec PRIVATE -Wall -Wextra -Werror ${CS_FP_FLAGS})
 target_link_libraries(coneslam_cancodec PUBLIC m)
 
-# cs_mapfile: the map file / checkpoint format (docs/persistence.md); cs_checkpoint: its writer thread.
+# ---- the node's library: CAN decoding, the loop, replay, outputs, persistence ----------------------
+# persist/: cs_mapfile, the map file / checkpoint format (docs/persistence.md); cs_checkpoint, its writer thread.
 find_package(Threads REQUIRED)
-add_library(coneslam_fw STATIC cs_json.c cs_can_odom.c cs_latency.c cs_health.c cs_node_loop.c cs_replay.c cs_outputs.c
-  cs_mapfile.c cs_checkpoint.c)
-target_include_directories(coneslam_fw PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+add_library(coneslam_fw STATIC
+  can/cs_can_odom.c
+  loop/cs_node_loop.c loop/cs_latency.c loop/cs_health.c
+  replay/cs_replay.c replay/cs_json.c
+  output/cs_outputs.c
+  persist/cs_mapfile.c persist/cs_checkpoint.c)
+target_include_directories(coneslam_fw PUBLIC
+  ${CMAKE_CURRENT_SOURCE_DIR}/can ${CMAKE_CURRENT_SOURCE_DIR}/loop ${CMAKE_CURRENT_SOURCE_DIR}/replay
+  ${CMAKE_CURRENT_SOURCE_DIR}/output ${CMAKE_CURRENT_SOURCE_DIR}/persist)
 target_compile_options(coneslam_fw PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
 target_link_libraries(coneslam_fw PUBLIC coneslam_core coneslam_cancodec m Threads::Threads)
 
-
-# ---- socketcan: the live CAN adapter (raw socket, kernel filters, stamps, drop counter, health) ------
+# ---- socketcan/: the live CAN adapter (raw socket, kernel filters, stamps, drop counter, health) -----
 # Linux API; it builds on any Linux host, and a kernel without AF_CAN only makes the open fail (clearly).
-add_library(coneslam_socketcan STATIC cs_socketcan.c)
-target_include_directories(coneslam_socketcan PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+add_library(coneslam_socketcan STATIC socketcan/cs_socketcan.c)
+target_include_directories(coneslam_socketcan PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/socketcan)
 target_compile_options(coneslam_socketcan PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
 target_link_libraries(coneslam_socketcan PUBLIC coneslam_core)
 
@@ -45,7 +63,7 @@ target_compile_options(changes_probe PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
 target_link_libraries(changes_probe PRIVATE coneslam_fw)
 set_target_properties(changes_probe PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/tests)
 
-# ---- dds: Cyclone DDS adapter (cs_dds.{h,c}) and the C types generated from firmware/idl/ -----------
+# ---- dds/: Cyclone DDS adapter (cs_dds.{h,c}) and the C types generated from dds/idl/ --------------
 # The types are generated at build time by the host's idlc (also when cross-compiling: the generated C
 # uses offsetof, so it is the same for every target) with -t: no type information in the descriptors,
 # so endpoints match by name only, as with ROS 2 (cs_dds.h explains why). -x final: ROS 2's types are
@@ -55,7 +73,7 @@ find_program(CS_IDLC idlc NO_CMAKE_FIND_ROOT_PATH)
 if(NOT CS_IDLC)
   message(FATAL_ERROR "idlc not found: install cyclonedds-tools")
 endif()
-set(CS_IDL_DIR ${CMAKE_CURRENT_SOURCE_DIR}/idl)
+set(CS_IDL_DIR ${CMAKE_CURRENT_SOURCE_DIR}/dds/idl)
 set(CS_IDL_FILES builtin_interfaces std_msgs geometry_msgs nav_msgs eufs_msgs coneslam_msgs)
 set(CS_IDL_GEN_DIR ${CMAKE_CURRENT_BINARY_DIR}/dds_gen)
 set(CS_IDL_ALL)
@@ -79,12 +97,14 @@ target_include_directories(coneslam_dds_types PUBLIC ${CS_IDL_GEN_DIR})
 target_link_libraries(coneslam_dds_types PUBLIC CycloneDDS::ddsc)
 set_target_properties(coneslam_dds_types PROPERTIES POSITION_INDEPENDENT_CODE ON)
 
-add_library(coneslam_dds STATIC cs_dds.c)
-target_include_directories(coneslam_dds PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+add_library(coneslam_dds STATIC dds/cs_dds.c)
+target_include_directories(coneslam_dds PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/dds)
 target_compile_options(coneslam_dds PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
 target_link_libraries(coneslam_dds PUBLIC coneslam_dds_types coneslam_core CycloneDDS::ddsc m)
 
-# ---- the node executable: replay and live (SocketCAN + DDS) through one loop body ----------------
-add_executable(coneslam-node coneslam_node.c cs_live.c)
+# ---- node/: the node executable, replay and live (SocketCAN + DDS) through one loop body -----------
+# It stays at build/firmware/coneslam-node, where scripts, the harness and the docs look for it.
+add_executable(coneslam-node node/coneslam_node.c node/cs_live.c)
+target_include_directories(coneslam-node PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/node)
 target_compile_options(coneslam-node PRIVATE ${CS_WARNINGS} ${CS_FP_FLAGS})
 target_link_libraries(coneslam-node PRIVATE coneslam_fw coneslam_fwconfig coneslam_socketcan coneslam_dds)

@@ -73,7 +73,7 @@ import yaml
 from harness import detmath as dm
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-CONESLAM_IDL = REPO_ROOT / "firmware" / "idl" / "coneslam_msgs.idl"
+CONESLAM_IDL = REPO_ROOT / "firmware" / "dds" / "idl" / "coneslam_msgs.idl"
 CONESLAM_MSG_DIR = REPO_ROOT / "ros2" / "coneslam_msgs" / "msg"
 CONESLAM_MSG_NAMES = ("ConeUpdate", "ConeUpdateArray", "Status")
 RADPS_PER_RPM = 2.0 * math.pi / 60.0
@@ -175,8 +175,10 @@ def msg_texts_from_idl(idl_text: str, package: str = "coneslam_msgs") -> dict[st
             last = -1
     out: dict[str, str] = {}
     for name, body in structs.items():
-        head = [f"# {package}/msg/{name}: generated from firmware/idl/{package}.idl by", "# `python -m harness.bags "
-                "gen-msgs`; do not edit (harness/tests/test_bags.py regenerates and diffs it).", ""]
+        head = [f"# {package}/msg/{name}: generated from firmware/dds/idl/{package}.idl by",
+                "# `python -m harness.bags gen-msgs`; do not edit (harness/tests/test_bags.py regenerates and "
+                "diffs it).",
+                ""]
         const_lines = consts.get(name, [])
         out[name] = "\n".join(head + const_lines + ([""] if const_lines else []) + body) + "\n"
     return out
@@ -1042,7 +1044,7 @@ EXPORT_TOPICS: dict[str, tuple[str, str]] = {
     "status": ("/slam/status", "coneslam_msgs/msg/Status"),
 }
 _LATCHED = ("start_pose", "track", "map", "status")  # transient-local, as the node offers map and status
-UNKNOWN_VAR = 1.0e6  # firmware/cs_dds.h CS_DDS_UNKNOWN_VAR: "unknown" to any fusing filter
+UNKNOWN_VAR = 1.0e6  # firmware/dds/cs_dds.h CS_DDS_UNKNOWN_VAR: "unknown" to any fusing filter
 
 
 class _Msgs:
@@ -1583,7 +1585,8 @@ def export_main(argv: Sequence[str] | None = None) -> int:
 
 def gen_msgs_main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m harness.bags gen-msgs",
-                                 description="Write ros2/coneslam_msgs/msg/*.msg from firmware/idl/coneslam_msgs.idl.")
+                                 description="Write ros2/coneslam_msgs/msg/*.msg from "
+                                             "firmware/dds/idl/coneslam_msgs.idl.")
     ap.add_argument("--check", action="store_true", help="only compare; exit 1 when a file differs")
     args = ap.parse_args(argv)
     try:

@@ -8,7 +8,7 @@ configuration through `loopback_env()` (CYCLONEDDS_URI accepts the XML itself).
 Waiting is for DDS matching, never fixed sleeps: `DdsPeer.wait_matched()` returns as soon as the node's
 endpoints are discovered (docs/platform.md: `import cyclonedds` and discovery can take seconds in a VM).
 
-QoS here mirrors what the node offers (firmware/cs_dds.h): map and status readers are reliable and
+QoS here mirrors what the node offers (firmware/dds/cs_dds.h): map and status readers are reliable and
 transient-local (they get the last map/status even when they join late), updates reliable, pose reliable
 keep-last 1; the cone writer is reliable (the node's best-effort reader matches it).
 """

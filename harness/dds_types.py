@@ -1,4 +1,4 @@
-"""The node's DDS types for cyclonedds-python, mirroring firmware/idl/*.idl field for field.
+"""The node's DDS types for cyclonedds-python, mirroring firmware/dds/idl/*.idl field for field.
 
 Type names follow rmw_cyclonedds (ROS 2 `pkg/msg/T` is DDS `pkg::msg::dds_::T_`), so a ROS 2 node, the
 C node and these classes all match by name. Every struct is final (XCDR1), as ROS 2 and idlc's default.
@@ -6,7 +6,7 @@ C node and these classes all match by name. Every struct is final (XCDR1), as RO
 `uint8` fields are declared `types.byte` here: idlc 0.10.2 describes IDL `uint8` as TK_BYTE in its
 type information while cyclonedds-python's `types.uint8` is TK_UINT8, and the C library 0.10.2 was
 seen to crash in type lookup on that mismatch (docs/platform.md). The C side is generated without
-type information (`idlc -t`, firmware/cs_dds.h explains), so matching is by name only either way; `byte`
+type information (`idlc -t`, firmware/dds/cs_dds.h explains), so matching is by name only either way; `byte`
 keeps a type-information-carrying C peer (e.g. a C tool built with plain idlc) safe too. On the wire
 `byte` and `uint8` are the same single octet.
 """
@@ -148,7 +148,7 @@ CONE_FIELDS: dict[str, str] = {
 
 
 class ConeUpdateConstants:
-    """coneslam_msgs::msg::ConeUpdate_Constants (firmware/idl/coneslam_msgs.idl)."""
+    """coneslam_msgs::msg::ConeUpdate_Constants (firmware/dds/idl/coneslam_msgs.idl)."""
 
     NEW = 0
     UPDATED = 1
@@ -161,7 +161,7 @@ class ConeUpdateConstants:
 
 
 class StatusConstants:
-    """coneslam_msgs::msg::Status_Constants (firmware/idl/coneslam_msgs.idl)."""
+    """coneslam_msgs::msg::Status_Constants (firmware/dds/idl/coneslam_msgs.idl)."""
 
     MODE_STARTING = 0
     MODE_MAPPING = 1

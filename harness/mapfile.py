@@ -1,5 +1,5 @@
 """The node's map file (``coneslam-node --save-map``, checkpoints; docs/persistence.md) in Python: a strict
-reader (the same layout, bounds and CRC-32 as ``firmware/cs_mapfile.c``) and converters to the EUFS track
+reader (the same layout, bounds and CRC-32 as ``firmware/persist/cs_mapfile.c``) and converters to the EUFS track
 CSV and to the harness's own track CSV.
 
     python -m harness map-convert MAPFILE OUT.csv [--format eufs|track]

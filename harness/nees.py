@@ -13,7 +13,7 @@ Cases are the robustness suite's (harness/robust.py): generated closed tracks (t
 300-800 m) with a randomised car (run seeds 2000+i), the default config (config/coneslam.ini), nothing set
 per case; tuning seeds 100-123 and thesis seeds 1-3 are refused. The node writes no covariance, so each run
 goes through tests/ekf_probe (the core's public API, the node's replay loop re-done here: the CAN log
-decoded as firmware/cs_can_odom.c does, perception lines in arrival order, the same parameters from the
+decoded as firmware/can/cs_can_odom.c does, perception lines in arrival order, the same parameters from the
 config and meta.json). ``--check-node`` also replays the node and checks the probe's poses are its poses,
 bit for bit.
 

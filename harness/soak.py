@@ -563,7 +563,7 @@ def soak_live(minutes: float, out: Path, sample_s: float, window_s: float) -> So
                       [f"info statuses {len(st)}, feeder at most {feeder.late_s * 1e3:.0f} ms late, "
                        f"{feeder.dropped_late}/{feeder.n_can} CAN frames dropped for lateness",
                        "info live: 'in the loop' is the loop thread's heap calls, start-up included, Cyclone's "
-                       "dds_write among them (firmware/cs_dds.h, 'What allocates'): reported, not judged; the "
+                       "dds_write among them (firmware/dds/cs_dds.h, 'What allocates'): reported, not judged; the "
                        "latency windows are /slam/status's cumulative figures at each window's end"],
                       0, int(stats.get("latency_us", {}).get("count", -1)), stats)
 

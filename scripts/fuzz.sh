@@ -115,13 +115,13 @@ coverage_report() {
   for t in "${targets[@]}"; do
     # The files each target is for, and (regex) the functions in them that it exists to exercise.
     case $t in
-      can_line) files="firmware/cs_replay.c"; funcs="cs_replay_parse_can_line|hexval" ;;
-      cones_line) files="firmware/cs_replay.c firmware/cs_json.c"; funcs="cs_replay_parse_cones_line|tag_of|json" ;;
-      config) files="firmware/cs_config_file.c src/cs_params.c"; funcs="." ;;
-      can_frame) files="firmware/cs_can_odom.c firmware/can/gen/adsdv_2021_vcu_ai_interface_v2.c src/cs_slam.c"
+      can_line) files="firmware/replay/cs_replay.c"; funcs="cs_replay_parse_can_line|hexval" ;;
+      cones_line) files="firmware/replay/cs_replay.c firmware/replay/cs_json.c"; funcs="cs_replay_parse_cones_line|tag_of|json" ;;
+      config) files="firmware/config/cs_config_file.c src/cs_params.c"; funcs="." ;;
+      can_frame) files="firmware/can/cs_can_odom.c firmware/can/gen/adsdv_2021_vcu_ai_interface_v2.c src/cs_slam.c"
                  funcs="cs_can_odom|_frame$|vcu2_ai_speeds_unpack|vcu2_ai_steer_unpack|ai2_log_dynamics2_unpack|cs_slam_add_odometry" ;;
-      dds_cones) files="firmware/cs_dds.c"; funcs="cs_dds_decode_cones|rd_" ;;
-      mapfile) files="firmware/cs_mapfile.c"; funcs="." ;;
+      dds_cones) files="firmware/dds/cs_dds.c"; funcs="cs_dds_decode_cones|rd_" ;;
+      mapfile) files="firmware/persist/cs_mapfile.c"; funcs="." ;;
     esac
     rm -f "$cov/$t.profraw"
     LLVM_PROFILE_FILE="$cov/$t.profraw" "$cov/fuzz/fuzz_$t" "$build/corpus-min/$t" >/dev/null

@@ -76,7 +76,7 @@ cs_core_library(coneslam_core_small CS_MAX_LANDMARKS=32 CS_EKF_MAX_LANDMARKS=16 
 cs_scene_library(cs_scene_small coneslam_core_small)
 cs_add_test(test_capacity LIBS cs_scene_small)
 
-# The node's config file reader (firmware/); checks the shipped config/coneslam.ini against the defaults.
+# The node's config file reader (firmware/config/); checks the shipped config/coneslam.ini against the defaults.
 if(TARGET coneslam_fwconfig)
   cs_add_test(test_config_file)
   target_link_libraries(test_config_file PRIVATE coneslam_fwconfig)
@@ -90,7 +90,7 @@ cs_add_probe(ekf_probe coneslam_core)
 # The back-end smoother driven from scipy (harness/tests/test_backend_reference.py runs it).
 cs_add_probe(backend_probe coneslam_core)
 
-# ---- dds (firmware/cs_dds.c) ------------------------------------------------------------------------
+# ---- dds (firmware/dds/cs_dds.c) ------------------------------------------------------------------------
 if(TARGET coneslam_dds)
   # The cone-sample decoder and validation, against samples serialised by Cyclone itself (in-process
   # loopback) and by hand (XCDR2, big-endian, truncations).
@@ -108,7 +108,7 @@ if(TARGET coneslam_dds)
   endif()
 endif()
 
-# The map file and checkpoints (firmware/cs_mapfile.c, cs_checkpoint.c): round trips, truncations, bit
+# The map file and checkpoints (firmware/persist/cs_mapfile.c, cs_checkpoint.c): round trips, truncations, bit
 # flips, versions, oversize, track CSVs, the atomic write, the writer thread; prints 1000-cone figures.
 if(TARGET coneslam_fw)
   cs_add_test(test_mapfile)
@@ -131,7 +131,7 @@ cs_add_test(test_contract LIBS coneslam_core_checked m)
 cs_scene_library(cs_scene_checked coneslam_core_checked)
 cs_add_test(test_clip_counters LIBS cs_scene_checked)
 
-# Status.lap as cs_dds_status_fill sets it (firmware/cs_dds.c): 0 before the lap closure, 1 after.
+# Status.lap as cs_dds_status_fill sets it (firmware/dds/cs_dds.c): 0 before the lap closure, 1 after.
 if(TARGET coneslam_dds)
   cs_add_test(test_status_lap)
   target_link_libraries(test_status_lap PRIVATE coneslam_dds cs_scene)

@@ -2,7 +2,7 @@
  * Map changes through a lap closure, as the live node hands them to /slam/map_updates: replays RUN_DIR
  * through the node's loop body and, every EVERY frames and on each frame whose back-end adoption count or
  * mode changed (what makes the live node publish at once), hands the core's changes on with
- * cs_node_loop_changes() (firmware/cs_node_loop.c, the live node's drain) in batches of CAP entries and
+ * cs_node_loop_changes() (firmware/loop/cs_node_loop.c, the live node's drain) in batches of CAP entries and
  * at most CALLS core calls (0: CS_NODE_CHANGE_CALLS(CAP), the live node's bound). A consumer applies them
  * to its own map, as a subscriber that read /slam/map first would.
  * Checks: an UPDATED or REMOVED names a cone the consumer has, a NEW one it has not; after each drain

@@ -1,5 +1,5 @@
 /*
- * DDS interop probe for harness/tests/test_dds.py: opens the node's DDS adapter (firmware/cs_dds.c) on a
+ * DDS interop probe for harness/tests/test_dds.py: opens the node's DDS adapter (firmware/dds/cs_dds.c) on a
  * domain, takes cone samples published by Python, prints every validated frame or rejection as one JSON
  * line on stdout, feeds accepted frames (with a stationary-car odometry sample at each stamp) into a real
  * core, and publishes the pose and map updates after each frame and the map and status at the end.

@@ -10,7 +10,7 @@
  *   test_cdr_wire decode CAP FRAME FILE...  one JSON line per FILE (one serialised sample each): the
  *                                           decoder's verdict with cap CAP (1..CS_DDS_MAX_CONES_IN) and
  *                                           expected frame_id FRAME ("" any), stamp and cones
- *   test_cdr_wire publish DIR               the adapter (firmware/cs_dds.c) publishes a map, map updates,
+ *   test_cdr_wire publish DIR               the adapter (firmware/dds/cs_dds.c) publishes a map, map updates,
  *                                           a pose and a status on a loopback-only domain; each serialised
  *                                           sample (dds_takecdr: the bytes that go on the wire) is written
  *                                           as DIR/{map,updates,pose,status}.cdr; stdout: the inputs as JSON

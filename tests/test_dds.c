@@ -1,5 +1,5 @@
 /*
- * The DDS adapter (firmware/cs_dds.c).
+ * The DDS adapter (firmware/dds/cs_dds.c).
  * - The cone-sample decoder on hand-built samples: XCDR1 and XCDR2, both endiannesses, every
  *   truncation, every rejection reason, and a capacity overflow that must not write past the buffer.
  * - In-process round trips through Cyclone on a loopback-only domain: samples serialised by Cyclone's

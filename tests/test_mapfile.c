@@ -1,4 +1,4 @@
-/* The map file (firmware/cs_mapfile.h): exact round trips, the full-capacity bound, every truncation
+/* The map file (firmware/persist/cs_mapfile.h): exact round trips, the full-capacity bound, every truncation
  * and 10^4 bit flips of a sample refused or read back equal, wrong versions, oversize inputs, each
  * body error with a valid checksum, track CSVs as start maps, the atomic write and the set-aside of an
  * unusable checkpoint, and the checkpoint writer thread. Prints the size and timings of a 1000-cone map. */

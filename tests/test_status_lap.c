@@ -1,4 +1,4 @@
-/* Status.lap (firmware/idl/coneslam_msgs.idl) as cs_dds_status_fill (firmware/cs_dds.c) sets it for
+/* Status.lap (firmware/dds/idl/coneslam_msgs.idl) as cs_dds_status_fill (firmware/dds/cs_dds.c) sets it for
  * /slam/status, live and in the probes: the laps the core's back-end has closed. A real core drives the
  * synthetic ring twice; the lap is 0 on every frame before the back-end accepts the lap closure and 1
  * from that frame on, always equal to cs_backend_status_t.closures_accepted. */

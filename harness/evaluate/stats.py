@@ -1,5 +1,5 @@
-"""stats.json, read against the schema the node writes (``cs_outputs_finish`` in firmware/cs_outputs.c; the
-live node's extra sections from firmware/cs_live.c).
+"""stats.json, read against the schema the node writes (``cs_outputs_finish`` in firmware/output/cs_outputs.c; the
+live node's extra sections from firmware/node/cs_live.c).
 
 The file is one object of named sections. The ones every run writes are required; the ones a mode or a
 build adds are optional; any other name is an error, so a section the node starts writing (or stops

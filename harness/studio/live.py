@@ -1,7 +1,7 @@
 """The Live view's data: the node's /slam/map, /slam/pose and /slam/status, read over Cyclone DDS.
 
 `LiveFeed` owns one DDS participant with three readers (the types, topic names and reader QoS of
-harness/dds_types.py and harness/dds_io.py, which mirror firmware/cs_dds.h: map and status reliable +
+harness/dds_types.py and harness/dds_io.py, which mirror firmware/dds/cs_dds.h: map and status reliable +
 transient-local, so a studio that joins late gets the node's last map and status at once; pose reliable,
 volatile). One background thread waits on a waitset and takes samples one at a time, so a sample that
 does not deserialise costs only itself: it is counted as malformed (with its error text) and the thread
@@ -27,9 +27,9 @@ from typing import Any
 
 from harness import dds_types as dt
 
-# [dds] domain_id's default (firmware/cs_config_file.c; config/coneslam.ini).
+# [dds] domain_id's default (firmware/config/cs_config_file.c; config/coneslam.ini).
 DEFAULT_DOMAIN_ID = 0
-MAX_DOMAIN_ID = 232  # Cyclone's default port mapping (firmware/cs_dds.c)
+MAX_DOMAIN_ID = 232  # Cyclone's default port mapping (firmware/dds/cs_dds.c)
 MAX_LIVE_CONES = 10000  # a map message with more cones is rejected (the node's cap is CS_DDS_MAP_CAP: 1536)
 MAX_PATH_POINTS = 20000  # the pose path kept for the page (oldest dropped)
 PATH_STEP_M = 0.1  # a pose joins the path when it is this far from the last point
@@ -177,7 +177,7 @@ class LiveFeed:
         from cyclonedds.sub import DataReader
         from cyclonedds.topic import Topic
 
-        from harness.dds_io import _qos  # the harness's reader QoS (mirrors firmware/cs_dds.h)
+        from harness.dds_io import _qos  # the harness's reader QoS (mirrors firmware/dds/cs_dds.h)
 
         e = self._entities
         if self.config_xml is not None:

@@ -93,7 +93,7 @@ def test_msg_files_are_what_the_idl_generates() -> None:
     assert sorted(texts) == sorted(CONESLAM_TYPES)
     for name, text in texts.items():
         assert (PKG_DIR / "msg" / f"{name}.msg").read_text() == text, (
-            f"ros2/coneslam_msgs/msg/{name}.msg differs from firmware/idl/coneslam_msgs.idl: run "
+            f"ros2/coneslam_msgs/msg/{name}.msg differs from firmware/dds/idl/coneslam_msgs.idl: run "
             f"`python -m harness.bags gen-msgs`")
 
 

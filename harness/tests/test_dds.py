@@ -1,6 +1,6 @@
 """DDS interop on this host: Python (cyclonedds 11.0.1) against the node's C adapter (Cyclone 0.10.2).
 
-The C side is tests/dds_probe (a build target): it opens firmware/cs_dds.c on a loopback-only domain,
+The C side is tests/dds_probe (a build target): it opens firmware/dds/cs_dds.c on a loopback-only domain,
 prints every frame it validated or rejected, feeds accepted frames into the real core and publishes
 pose, map updates, map and status. These tests publish valid and invalid cone samples, check the
 probe's verdicts and counters, and check that its topics arrive here with the right content.
@@ -32,7 +32,7 @@ from harness import dds_types as dt
 from harness.dds_io import DdsPeer, cones_message, loopback_env, map_cones, now_us, pose_yaw_rad, unique_domain_id
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-IDL_DIR = REPO_ROOT / "firmware" / "idl"
+IDL_DIR = REPO_ROOT / "firmware" / "dds" / "idl"
 OUT_DIR = REPO_ROOT / "out" / "dds"
 
 # Positions match to the bit: the decoder copies doubles, nothing is computed.
@@ -266,7 +266,7 @@ def test_interop_end_to_end(probe_bin: Path, request: pytest.FixtureRequest) -> 
             assert all(u.flag in (0, 1, 2) and 0 <= u.tag <= 4 for u in updates)
             assert pub["updates_published"] >= 1
 
-            # Measured allocation behaviour (firmware/cs_dds.h "What allocates"): taking a cone sample
+            # Measured allocation behaviour (firmware/dds/cs_dds.h "What allocates"): taking a cone sample
             # allocates nothing on the loop thread, accepted or rejected.
             if ready["alloc_counted"]:
                 assert allocs["take"]["allocs"] == 0, allocs
@@ -317,7 +317,7 @@ def test_bad_domain_is_named(probe_bin: Path, tmp_path: Path) -> None:
     assert "domain 300" in proc.stderr and "0..232" in proc.stderr, proc.stderr
 
 
-# ---- the Python types mirror firmware/idl/*.idl ----------------------------------------------------------
+# ---- the Python types mirror firmware/dds/idl/*.idl ----------------------------------------------------------
 
 _IDL_PRIM = {"double": "float64", "int32": "int32", "uint32": "uint32", "uint64": "uint64", "uint8": "uint8",
              "string": "string"}

@@ -298,7 +298,7 @@ def test_live_map_without_a_timeline_is_not_available() -> None:
 
 def node_stats(count: int = 100, median: float = 400.0, p99: float = 900.0, max_us: float = 1200.0,
                histogram: dict[str, list[int]] | None = None) -> dict[str, Any]:
-    """A stats.json with exactly the sections every node run writes (firmware/cs_outputs.c), small values."""
+    """A stats.json with exactly the sections every node run writes (firmware/output/cs_outputs.c), small values."""
     def latency(**extra: Any) -> dict[str, Any]:
         return {"count": count, "median": median, "p99": p99, "max": max_us, "mean": median,
                 "over_100000_us": 0, **extra}

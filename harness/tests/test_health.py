@@ -1,10 +1,10 @@
 """The fault bits of /slam/status, produced on the host through the replay path (no CAN needed).
 
-The replay computes the same health word as the live node (firmware/cs_health.c) after every input, on
+The replay computes the same health word as the live node (firmware/loop/cs_health.c) after every input, on
 the recorded arrival clock, and writes every change of it to faults.csv and a summary to stats.json. Each
 test takes the golden run tests/golden/acceleration_s0, puts one fault into it mid-run (a gap in a
 signal, a rejected frame, a bad stamp, a tiny map), and checks that the bit documented for it in
-firmware/idl/coneslam_msgs.idl is set while the condition holds and clear after, and that the map
+firmware/dds/idl/coneslam_msgs.idl is set while the condition holds and clear after, and that the map
 output is unchanged where the fault does not touch the map. Bits only the live node can raise (CAN_DOWN,
 LOOP_SLIP, DDS_WRITE) are in test_live.py (vcan, in the VM); NUMERIC is checked here only as "never
 raised without numeric_failures" (no input found that makes the core's factorisation fail).
@@ -262,11 +262,11 @@ def test_low_neff_follows_the_configured_floor(tmp_path: Path, baseline: Replay)
 
 
 def test_every_documented_bit_is_named_and_numbered_as_the_idl_says() -> None:
-    """Every FAULT_ constant of the IDL is a bit the node computes (firmware/cs_health.h has it, with the
+    """Every FAULT_ constant of the IDL is a bit the node computes (firmware/loop/cs_health.h has it, with the
     same value) and every bit the node computes is in the IDL."""
-    idl = (REPO_ROOT / "firmware" / "idl" / "coneslam_msgs.idl").read_text()
+    idl = (REPO_ROOT / "firmware" / "dds" / "idl" / "coneslam_msgs.idl").read_text()
     documented = {m[0]: int(m[1]) for m in re.findall(r"const uint32 FAULT_(\w+) = (\d+);", idl)}
-    header = (REPO_ROOT / "firmware" / "cs_health.h").read_text()
+    header = (REPO_ROOT / "firmware" / "loop" / "cs_health.h").read_text()
     used = {m[0]: 1 << int(m[1]) for m in re.findall(r"#define CS_FAULT_(\w+) \(1u << (\d+)\)", header)}
     assert documented == used
     found = re.search(r"#define CS_FAULT_ALL (0x[0-9A-Fa-f]+)u", header)

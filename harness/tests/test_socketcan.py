@@ -1,4 +1,4 @@
-"""SocketCAN adapter on a real (virtual) CAN bus: firmware/cs_socketcan.c driven through tests/socketcan_probe.
+"""SocketCAN adapter on a real (virtual) CAN bus: firmware/socketcan/cs_socketcan.c via tests/socketcan_probe.
 
 python-can (interface='socketcan') sends frames encoded with harness/can_codec.py (the DBC), plus
 malformed ones; the probe receives them through the node's kernel filters and decodes them with

@@ -1,7 +1,7 @@
 """Status.lap on /slam/status, live (marked `vcan`: scripts/vm-test.sh runs it in a VM on hosts without CAN).
 
 The field is the laps the core's back-end has closed (cs_backend_status_t.closures_accepted, filled by
-cs_dds_status_fill in firmware/cs_dds.c): 0 on the first lap, 1 from the accepted lap closure on (the
+cs_dds_status_fill in firmware/dds/cs_dds.c): 0 on the first lap, 1 from the accepted lap closure on (the
 back-end accepts one closure per run). Two laps of tracks/simple0.csv are driven through the live node in
 real time while a subscriber collects every status; the lap must start at 0, end at 1, never go back, and
 equal closures_accepted in every sample. tests/test_status_lap.c checks the same on the host, without DDS.

@@ -1,5 +1,5 @@
 # coneslam_msgs: a ROS 2 interface package (colcon build in a ROS 2 workspace). Not part of the coneslam
-# CMake build: the node needs no ROS; it carries the same types as C generated from firmware/idl/.
+# CMake build: the node needs no ROS; it carries the same types as C generated from firmware/dds/idl/.
 cmake_minimum_required(VERSION 3.8)
 project(coneslam_msgs)
 

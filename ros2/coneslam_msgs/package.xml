@@ -5,7 +5,7 @@
   <version>0.1.0</version>
   <description>
     coneslam's own messages: ConeUpdate and ConeUpdateArray (/slam/map_updates) and Status (/slam/status).
-    The .msg files are generated from the node's IDL (firmware/idl/coneslam_msgs.idl in the coneslam
+    The .msg files are generated from the node's IDL (firmware/dds/idl/coneslam_msgs.idl in the coneslam
     repository), so a ROS 2 subscriber and the node agree on the wire layout.
   </description>
   <maintainer email="coneslam@localhost">coneslam maintainers</maintainer>

@@ -1,4 +1,4 @@
-# coneslam_msgs/msg/Status: generated from firmware/idl/coneslam_msgs.idl by
+# coneslam_msgs/msg/Status: generated from firmware/dds/idl/coneslam_msgs.idl by
 # `python -m harness.bags gen-msgs`; do not edit (harness/tests/test_bags.py regenerates and diffs it).
 
 # mode
@@ -12,7 +12,7 @@ uint8 MODE_LOCALISATION=2
 uint8 MODE_REPLAY=3
 # on a known map (--map, a resumed checkpoint), the pose not found yet (backend_mode RELOCALISING)
 uint8 MODE_RELOCALISATION=4
-# fault bits (Status_.faults), computed by firmware/cs_health.c live and in replay. Two kinds:
+# fault bits (Status_.faults), computed by firmware/loop/cs_health.c live and in replay. Two kinds:
 #  - conditions, set exactly while they hold (CAN_SILENT, PERCEPTION_SILENT, LOW_NEFF, CAN_DOWN,
 #    WHEEL_SILENT, STEER_SILENT);
 #  - events, set while the counter behind them rose within the last two status periods ([loop]

@@ -1,6 +1,6 @@
 /*
  * The node's health word: the fault bits of /slam/status (Status.faults), computed in one place from
- * what the loop already counts, for live and replay alike. firmware/idl/coneslam_msgs.idl documents
+ * what the loop already counts, for live and replay alike. firmware/dds/idl/coneslam_msgs.idl documents
  * every bit; the values here are the same (cs_live.c checks that at compile time against the IDL).
  *
  * Two kinds of bit:

@@ -2,7 +2,7 @@
 
 #include <string.h>
 
-#include "can/gen/adsdv_2021_vcu_ai_interface_v2.h"
+#include "adsdv_2021_vcu_ai_interface_v2.h"
 
 #define PI 3.14159265358979323846
 #define RPM_TO_RADPS (2.0 * PI / 60.0)

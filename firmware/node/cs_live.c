@@ -25,7 +25,7 @@
 #define DDS_BURST 8u   /* cone samples consumed per cycle at most */
 #define MAX_CHANGES 512u
 
-/* cs_health.h's bits are the IDL's (firmware/idl/coneslam_msgs.idl, generated into cs_dds.h): checked
+/* cs_health.h's bits are the IDL's (firmware/dds/idl/coneslam_msgs.idl, generated into cs_dds.h): checked
  * here, where both are visible, so the two can never drift apart. */
 _Static_assert(CS_FAULT_CAN_SILENT == CS_DDS_FAULT_CAN_SILENT, "fault bit differs from the IDL");
 _Static_assert(CS_FAULT_PERCEPTION_SILENT == CS_DDS_FAULT_PERCEPTION_SILENT, "fault bit differs from the IDL");
