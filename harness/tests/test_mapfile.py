@@ -463,14 +463,9 @@ def test_known_map_start_with_a_search(searched_layouts: dict, layout: str) -> N
     assert m["rmse"] <= KNOWN_MAP_RMSE_M, m["report"]
 
 
-# MEASURED (seed 3, the hint 0.72 m / 0.05 rad off, window 1.5 m / 0.15 rad): skidpad found 4.1 s after
-# the first frame (3.0 s of driving, 17.8 m), acceleration 3.7 s (2.6 s, 14.7 m), pose RMSE after the find
-# 0.032 / 0.050 m; seeds 5000/5001 (windows 1 m / 0.1 rad and 2 m / 0.2 rad, the hint on the truth)
-# 2.0-2.7 s of driving. The local map keeps only detections placed to
-# within 0.8 m across their bearing (8 m at the simulator's 0.1 rad) and uses a cone once it is placed to
-# 0.2 m: the eight cones a search needs are the ones the car has nearly passed.
-@pytest.mark.xfail(strict=True, reason="the pose is found after 2-3 s of driving, not within the first second "
-                                       "(MEASURED: see the comment above)")
+# The hint's window (1.5 m / 0.15 rad) is narrow enough for the direct search (docs/backend.md): the pose
+# is fitted on the raw detections of the first frames, so it is found while the car still stands (before:
+# 2.6-3.0 s of driving, the placed local map's eight cones).
 @pytest.mark.parametrize("layout", ["skidpad", "acceleration"])
 def test_known_map_search_within_the_first_second(searched_layouts: dict, layout: str) -> None:
     m = searched_layouts[layout]
@@ -481,8 +476,11 @@ def test_relocalising_is_reported_and_checkpointed(build_dir: Path, layout_runs:
     """While the pose is searched for: stats.json and events.csv say RELOCALISING, and a checkpoint then
     carries mode RELOCALISING (the map file's mode names include it) and reads back."""
     d = _out("relocalising")
-    cut = _truncate_run(layout_runs["skidpad"], d / "cut_run", 1.5)  # standing at the start: not found yet
-    ini = _ini(d, "[persist]\ncheckpoint_period_s = 0.2\nstart_map_hint_radius_m = 1\nstart_map_hint_yaw_rad = 0.1\n")
+    cut = _truncate_run(layout_runs["skidpad"], d / "cut_run", 1.5)  # standing at the start: not found yet ...
+    # ... by the placed-local-map search: the direct search (a hint this narrow) finds the pose standing, so it
+    # is turned off here to hold the core in RELOCALISING.
+    ini = _ini(d, "[persist]\ncheckpoint_period_s = 0.2\nstart_map_hint_radius_m = 1\nstart_map_hint_yaw_rad = 0.1\n"
+                  "[reloc]\nreloc_direct_radius_m = -1\n")
     r = run_replay(cut, d / "run", seed=1, node=node_binary(build_dir), config=ini,
                    extra_args=["--map", str(REPO_ROOT / "tracks" / "skidpad.csv"), "--checkpoint-dir", str(d / "ck")])
     assert r.stats["backend"]["mode"] == "RELOCALISING", r.stats["backend"]

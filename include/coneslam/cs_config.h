@@ -109,7 +109,13 @@
 #ifndef CS_RELOC_HASH
 #define CS_RELOC_HASH 65536
 #endif
+/* ... and the raw detections the direct search (an informative hint) fits the pose on: the last this many,
+ * about 2 s of the simulated camera's 15 frames a second. */
+#ifndef CS_RELOC_DETS
+#define CS_RELOC_DETS 384
+#endif
 
+_Static_assert(CS_RELOC_DETS >= 16 && CS_RELOC_DETS <= 8192, "CS_RELOC_DETS out of range 16..8192");
 _Static_assert(CS_MAX_PARTICLES >= 1 && CS_MAX_PARTICLES <= 8192, "CS_MAX_PARTICLES out of range 1..8192");
 _Static_assert(CS_MAX_LANDMARKS >= 16 && CS_MAX_LANDMARKS <= 65536, "CS_MAX_LANDMARKS out of range 16..65536");
 _Static_assert(CS_EKF_MAX_LANDMARKS >= 1 && CS_EKF_MAX_LANDMARKS <= 2048, "CS_EKF_MAX_LANDMARKS out of range 1..2048");

@@ -119,19 +119,22 @@ typedef struct {
     double localise_clearance_m;     /* localising, a detection founds a cone only this far from every fixed one */
 
     /* --- re-localisation on a known map (cs_slam_load_map, docs/backend.md) --- */
-    uint32_t reloc_min_cones;     /* local cones (seen twice) before the pose is searched for ... */
-    double reloc_min_travel_m;    /* ... and driving (0: search from standstill) */
-    double reloc_local_travel_m;  /* the local map keeps the cones seen over this much recent driving */
-    double reloc_retry_travel_m;  /* a search that found nothing is run again after this much more driving */
-    double reloc_max_travel_m;    /* not found after this much driving ... */
-    double reloc_max_time_s;      /* ... or this much time since the first frame: reloc_failed */
-    double reloc_rot_step_rad;    /* rotation step of the vote */
-    double reloc_work_per_frame;  /* work units (pair tests) the search may spend per frame */
-    double reloc_match_radius_m;  /* a local cone matches a known one this close after the fit */
-    uint32_t reloc_min_matches;   /* cones that must match 1:1 ... */
-    double reloc_min_match_frac;  /* ... and this fraction of the local map */
-    double reloc_max_rms_m;       /* the matched cones' RMS residual after the fit must be below this */
-    double reloc_ambiguity_ratio; /* refused when a rival pose (1.5 m or 0.2 rad away) matches this fraction */
+    uint32_t reloc_min_cones;          /* local cones (seen twice) before the pose is searched for ... */
+    double reloc_min_travel_m;         /* ... and driving (0: search from standstill) */
+    double reloc_local_travel_m;       /* the local map keeps the cones seen over this much recent driving */
+    double reloc_retry_travel_m;       /* a search that found nothing is run again after this much more driving */
+    double reloc_max_travel_m;         /* not found after this much driving ... */
+    double reloc_max_time_s;           /* ... or this much time since the first frame: reloc_failed */
+    double reloc_rot_step_rad;         /* rotation step of the vote */
+    double reloc_work_per_frame;       /* work units (pair tests) the search may spend per frame */
+    double reloc_match_radius_m;       /* a local cone matches a known one this close after the fit */
+    uint32_t reloc_min_matches;        /* cones that must match 1:1 ... */
+    double reloc_min_match_frac;       /* ... and this fraction of the local map */
+    double reloc_max_rms_m;            /* the matched cones' RMS residual after the fit must be below this */
+    double reloc_ambiguity_ratio;      /* refused when a rival pose (1.5 m or 0.2 rad away) matches this fraction */
+    double reloc_direct_radius_m;      /* a hint within this radius (>= 0) ... */
+    double reloc_direct_yaw_rad;       /* ... and heading window is informative: the direct search (-1: never) */
+    uint32_t reloc_direct_min_matches; /* the direct search: known cones matched (each by two detections) */
 
     /* --- map-update message --- */
     double map_update_threshold_m; /* a landmark is reported UPDATED once it moved more than this */

@@ -398,6 +398,18 @@ typedef struct {
     double last_travel_m; /* driving at its last detection */
 } cs_reloc_cone_t;
 
+/* A raw detection in the odometry frame, kept for the direct search: its covariance there (range noise
+ * along its line of sight, range x bearing noise across it) and the driving at it. */
+typedef struct {
+    double x_m;
+    double y_m;
+    double xx_m2;
+    double xy_m2;
+    double yy_m2;
+    double travel_m;
+    cs_tag_t tag;
+} cs_reloc_det_t;
+
 /* A pose hypothesis of the search: the local map rotated by rot_rad about its centroid, the centroid
  * put at (cx_m, cy_m) of the world. */
 typedef struct {
@@ -408,6 +420,8 @@ typedef struct {
     uint32_t n;         /* 1:1 matches after the fit */
     uint32_t conflicts; /* local cones next to known cones (or on one of another colour) without matching */
     double rms_m;
+    double nis_sum; /* direct search: chi^2 of the matched cones (n: those matched by two detections or more) */
+    uint32_t n_det; /* direct search: detections matched */
 } cs_reloc_hyp_t;
 
 #define CS_RELOC_TOP 16 /* hypotheses the vote hands to the fit */
@@ -425,6 +439,7 @@ typedef struct {
     cs_pose_t hint;
     double hint_radius_m; /* < 0: anywhere */
     double hint_yaw_rad;  /* >= pi: any heading */
+    bool direct;          /* the hint is informative (params.reloc_direct_*): the direct search */
     uint32_t n_known;
     cs_map_lm_t known[CS_MAX_LANDMARKS];      /* the known map as the filter holds it (slot, generation) */
     uint32_t known_of_slot[CS_MAX_LANDMARKS]; /* filter slot -> known cone (CS_SLOT_NONE) */
@@ -443,8 +458,15 @@ typedef struct {
     double s_y_m[CS_RELOC_LOCAL];
     cs_tag_t s_tag[CS_RELOC_LOCAL];
     double s_cx_m, s_cy_m;
-    double s_slack_m, s_yaw_slack_rad; /* the hint's window widened for the odometry's drift */
-    uint32_t n_win;                    /* the known cones the hint's window can reach */
+    /* the direct search: the last detections (a ring) and the running search's snapshot of them */
+    uint32_t n_det, det_next;
+    cs_reloc_det_t det[CS_RELOC_DETS];
+    uint32_t s_n_det;
+    cs_reloc_det_t s_det[CS_RELOC_DETS];
+    uint16_t det_count[CS_MAX_LANDMARKS]; /* scratch: detections per known cone (all zero between uses) ... */
+    double det_info[CS_MAX_LANDMARKS][5]; /* ... and their information matrix (xx, xy, yy) and vector (x, y) */
+    double s_slack_m, s_yaw_slack_rad;    /* the hint's window widened for the odometry's drift */
+    uint32_t n_win;                       /* the known cones the hint's window can reach */
     double win_x_m[CS_MAX_LANDMARKS];
     double win_y_m[CS_MAX_LANDMARKS];
     uint8_t win_tag[CS_MAX_LANDMARKS];

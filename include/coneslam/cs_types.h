@@ -216,8 +216,10 @@ typedef struct {
     uint32_t reloc_frames;        /* frames held for the search (not fused) before the pose was found */
     uint32_t reloc_searches;      /* searches run over the local map ... */
     uint32_t reloc_rejected;      /* ... and those that found no pose that passed verification */
-    uint32_t reloc_local_cones;   /* cones of the local map (the car's odometry frame) at the last search */
-    uint32_t reloc_matches;       /* local cones matched 1:1 onto known cones by the accepted fit ... */
+    uint32_t reloc_local_cones;   /* cones of the local map (the car's odometry frame) at the last search
+                                   * (the direct search, an informative hint: the detections it fitted) */
+    uint32_t reloc_matches;       /* local cones matched 1:1 onto known cones by the accepted fit (the direct
+                                   * search: known cones matched by two detections or more) ... */
     uint32_t reloc_rival_matches; /* ... and by the best rival pose (1.5 m or 0.2 rad away) of the last search */
     double reloc_rms_m;           /* residual of the matched cones after the accepted fit */
     double reloc_travel_m;        /* driving from the first frame to the pose's discovery (or so far) */

@@ -285,12 +285,20 @@ cs_status_t cs_reloc_load(cs_slam_t *slam, const cs_known_map_t *map) {
     r->hint.yaw_rad = cs_wrap_pi(r->hint.yaw_rad);
     r->hint_radius_m = map->hint_radius_m;
     r->hint_yaw_rad = map->hint_yaw_rad;
+    /* A hint narrower than a straight's cone spacing (no shifted copy of the layout fits inside it) and a
+     * few degrees wide: the direct search (see "The direct search" below). */
+    r->direct = r->hint_radius_m >= 0.0 && r->hint_radius_m <= slam->params.reloc_direct_radius_m &&
+                r->hint_yaw_rad <= slam->params.reloc_direct_yaw_rad;
     r->odo.x_m = r->odo.y_m = r->odo.yaw_rad = 0.0;
     r->travel_m = 0.0;
     r->have_first = false;
     r->first_us = 0;
     r->next_search_m = 0.0;
     r->n_local = 0;
+    r->n_det = 0;
+    r->det_next = 0;
+    memset(r->det_count, 0, sizeof r->det_count);
+    r->s_n_det = 0;
     r->n_top = 0;
     r->n_used = 0;
     for (uint32_t s = 0; s < CS_RELOC_HASH; s++) {
@@ -352,6 +360,27 @@ static bool local_cov(const cs_reloc_cone_t *l, double *xx, double *xy, double *
     return true;
 }
 
+/* The direct search keeps the raw detection (the last CS_RELOC_DETS), each with its own covariance in the
+ * odometry frame: obs_sigma_range_m along its line of sight (ux, uy), range x obs_sigma_bearing_rad across,
+ * and no cut on its width: the fit weighs it, a far detection still fixes its range. */
+static void det_add(cs_reloc_t *r, const cs_params_t *p, double x, double y, double ux, double uy, double range,
+                    cs_tag_t tag) {
+    double vr = p->obs_sigma_range_m * p->obs_sigma_range_m + COV_FLOOR_M2;
+    double vt = range * p->obs_sigma_bearing_rad * range * p->obs_sigma_bearing_rad + COV_FLOOR_M2;
+    cs_reloc_det_t *d = &r->det[r->det_next];
+    d->x_m = x;
+    d->y_m = y;
+    d->xx_m2 = vr * ux * ux + vt * uy * uy;
+    d->xy_m2 = (vr - vt) * ux * uy;
+    d->yy_m2 = vr * uy * uy + vt * ux * ux;
+    d->travel_m = r->travel_m;
+    d->tag = tag;
+    r->det_next = (r->det_next + 1u) % (uint32_t)CS_RELOC_DETS;
+    if (r->n_det < CS_RELOC_DETS) {
+        r->n_det++;
+    }
+}
+
 /* A detection joins the local cone of its colour it is likeliest to be (Mahalanobis distance over both
  * covariances within LOCAL_GATE_CHI2), else starts one; it is fused with its own information, so a far
  * detection (sigma across its bearing = range x obs_sigma_bearing_rad: 1 m at 10 m) moves a cone seen
@@ -369,6 +398,9 @@ static void local_add(cs_reloc_t *r, const cs_params_t *p, const cs_obs_t *o) {
         double bx = o->x_m / range, by = o->y_m / range;
         ux = c * bx - s * by;
         uy = s * bx + c * by;
+    }
+    if (r->direct) {
+        det_add(r, p, x, y, ux, uy, range, o->tag);
     }
     if (range * p->obs_sigma_bearing_rad > LOCAL_MAX_ACROSS_M) {
         return; /* too wide across its bearing to tell two neighbouring cones apart: joins the wrong one */
@@ -434,20 +466,21 @@ static void local_add(cs_reloc_t *r, const cs_params_t *p, const cs_obs_t *o) {
 }
 
 /* A local cone the search may use: seen twice and placed to within LOCAL_READY_SIGMA_M (the root of
- * its covariance's larger diagonal entry). */
-static bool local_usable(const cs_reloc_cone_t *l) {
+ * its covariance's larger diagonal entry). The direct search takes every cone seen twice, however wide:
+ * its fit weighs each by its own covariance (a cone seen once may be a false detection). */
+static bool local_usable(const cs_reloc_t *r, const cs_reloc_cone_t *l) {
     double xx, xy, yy;
     if (l->n < 2 || !local_cov(l, &xx, &xy, &yy)) {
         return false;
     }
     double v = xx > yy ? xx : yy;
-    return v <= LOCAL_READY_SIGMA_M * LOCAL_READY_SIGMA_M;
+    return r->direct || v <= LOCAL_READY_SIGMA_M * LOCAL_READY_SIGMA_M;
 }
 
 static uint32_t local_ready(const cs_reloc_t *r) {
     uint32_t n = 0;
     for (uint32_t i = 0; i < r->n_local; i++) {
-        n += local_usable(&r->local[i]) ? 1u : 0u;
+        n += local_usable(r, &r->local[i]) ? 1u : 0u;
     }
     return n;
 }
@@ -466,7 +499,7 @@ static void search_start(cs_slam_t *slam) {
     double cx = 0.0, cy = 0.0, reach = 0.0;
     for (uint32_t i = 0; i < r->n_local; i++) {
         const cs_reloc_cone_t *l = &r->local[i];
-        if (!local_usable(l)) {
+        if (!local_usable(r, l)) {
             continue;
         }
         r->s_x_m[n] = l->x_m;
@@ -479,6 +512,10 @@ static void search_start(cs_slam_t *slam) {
         n++;
     }
     r->s_n = n;
+    if (r->direct) {
+        memcpy(r->s_det, r->det, (size_t)r->n_det * sizeof r->det[0]); /* the ring's order does not matter */
+        r->s_n_det = r->n_det;
+    }
     r->s_cx_m = cx / (double)n;
     r->s_cy_m = cy / (double)n;
     r->n_win = 0;
@@ -512,7 +549,7 @@ static void search_start(cs_slam_t *slam) {
     r->fit_cursor = 0;
     r->phase = CS_RELOC_VOTE;
     slam->be.status.reloc_searches++;
-    slam->be.status.reloc_local_cones = n;
+    slam->be.status.reloc_local_cones = r->direct ? r->s_n_det : n; /* the direct search fits detections */
 }
 
 /* The rotation (odometry frame -> world) of vote rotation index i. */
@@ -798,6 +835,282 @@ static bool within_hint(const cs_reloc_t *r, const cs_reloc_hyp_t *h) {
            (any_heading(r) || dyaw <= r->hint_yaw_rad + r->s_yaw_slack_rad + 2.0 * r->rot_step_rad);
 }
 
+/* ---- the direct search ------------------------------------------------------------------------------
+ * With an informative hint (params.reloc_direct_*) the search does not wait for a placed local map. The
+ * local map only votes (its cones seen twice, however wide: the vote's hypotheses); each voted
+ * hypothesis, and the hint itself, is then fitted on the raw detections of the last frames (the last
+ * CS_RELOC_DETS), carried into the odometry frame, each weighted by its own covariance: a far detection, a
+ * metre wide across its bearing, still fixes the pose along its line of sight to obs_sigma_range_m.
+ * Detections are not clustered first: an elongated cloud of detections of one far cone splits into two
+ * local cones, each biased apart across the bearing and each claiming to be placed to 0.2 m (skidpad's
+ * first frames). Each detection goes to its likeliest known cone by Mahalanobis distance (its covariance
+ * rotated into the world, plus the known cone's, plus the odometry's drift at it), the fit is a
+ * Gauss-Newton step on (rotation, centroid) per round, and the verification is the search's: enough known
+ * cones matched (each by two detections or more: a false detection is seen once), a fraction of the
+ * detections matched, colours consistent, the residual within the noise (the matched detections' chi^2
+ * within its 99 % bound, instead of a fixed RMS), and no rival pose matching nearly as many cones. */
+
+#define DIRECT_SLACK_M2 (CELL_M * CELL_M) /* the voted hypothesis's own error (a cell, a rotation step) ... */
+#define DIRECT_SLACK_ROUNDS 2             /* ... taken into the first rounds' matching */
+#define DIRECT_ROUNDS 4
+#define DIRECT_QUERY_MAX_M (2.0 * CONFLICT_M) /* the widest grid query of a match */
+#define DIRECT_MIN_DETS 2u                    /* detections that make a known cone matched */
+#define CHI2_Z99 2.326                        /* the 99 % point of the normal distribution */
+
+/* Detection d's matching covariance on known cone k under the rotation (c, s): its covariance rotated
+ * into the world, the known cone's, the odometry's drift at it (DRIFT_FRAC of the driving taken as a
+ * 3-sigma bound) and the hypothesis's slack. */
+static void det_cov(const cs_reloc_det_t *d, const cs_map_lm_t *k, double c, double s, double extra_m2, double *sxx,
+                    double *sxy, double *syy) {
+    double a = d->xx_m2, b = d->xy_m2, e = d->yy_m2, drift = DRIFT_FRAC * d->travel_m / 3.0;
+    *sxx = c * c * a - 2.0 * c * s * b + s * s * e + k->lm.pxx_m2 + drift * drift + extra_m2;
+    *syy = s * s * a + 2.0 * c * s * b + c * c * e + k->lm.pyy_m2 + drift * drift + extra_m2;
+    *sxy = c * s * (a - e) + (c * c - s * s) * b + k->lm.pxy_m2;
+}
+
+/* Each detection's likeliest colour-compatible known cone under h (Mahalanobis distance within
+ * LOCAL_GATE_CHI2, from the filter's grid); several detections may take one known cone (the frames see it
+ * again). d2_of holds each match's distance^2. Counts the conflicts: detections that match no cone of
+ * their colour but lie within the gate of one of another colour. */
+static uint32_t match_dets(const cs_slam_t *slam, const cs_reloc_hyp_t *h, double extra_m2, uint32_t *pair,
+                           double *d2_of, uint32_t *conflicts) {
+    const cs_reloc_t *r = &slam->reloc;
+    const cs_grid_t *g = cs_filter_grid(slam);
+    double sn, cn;
+    cs_sincos(h->rot_rad, &sn, &cn);
+    uint32_t n = 0;
+    *conflicts = 0;
+    for (uint32_t i = 0; i < r->s_n_det; i++) {
+        const cs_reloc_det_t *d = &r->s_det[i];
+        double ax = d->x_m - r->s_cx_m, ay = d->y_m - r->s_cy_m;
+        double qx = h->cx_m + cn * ax - sn * ay, qy = h->cy_m + sn * ax + cn * ay;
+        double drift = DRIFT_FRAC * d->travel_m / 3.0;
+        double rad = cs_sqrt(LOCAL_GATE_CHI2 * (d->xx_m2 + d->yy_m2 + drift * drift + extra_m2 + COV_FLOOR_M2));
+        rad = rad < DIRECT_QUERY_MAX_M ? rad : DIRECT_QUERY_MAX_M;
+        uint32_t cand[CS_MAX_CANDIDATES];
+        bool overflow, other = false;
+        uint32_t nc = cs_grid_query(g, qx, qy, rad, cand, CS_MAX_CANDIDATES, &overflow);
+        pair[i] = CS_SLOT_NONE;
+        d2_of[i] = LOCAL_GATE_CHI2;
+        for (uint32_t c = 0; c < nc; c++) {
+            uint32_t k = cand[c] < CS_MAX_LANDMARKS ? r->known_of_slot[cand[c]] : CS_SLOT_NONE;
+            if (k == CS_SLOT_NONE) {
+                continue;
+            }
+            double sxx, sxy, syy;
+            det_cov(d, &r->known[k], cn, sn, extra_m2, &sxx, &sxy, &syy);
+            double det = sxx * syy - sxy * sxy;
+            if (!(det > 0.0)) {
+                continue;
+            }
+            double dx = r->known[k].lm.mx_m - qx, dy = r->known[k].lm.my_m - qy;
+            double m2 = (syy * dx * dx - 2.0 * sxy * dx * dy + sxx * dy * dy) / det;
+            if (!cs_tag_compatible(d->tag, cs_lm_tag(&r->known[k].lm))) {
+                other = other || m2 <= LOCAL_GATE_CHI2;
+                continue;
+            }
+            if (m2 < d2_of[i]) {
+                d2_of[i] = m2;
+                pair[i] = k;
+            }
+        }
+        if (pair[i] != CS_SLOT_NONE) {
+            n++;
+        } else if (other) {
+            (*conflicts)++;
+        }
+    }
+    return n;
+}
+
+/* The inverse of a symmetric 3x3 matrix; false unless it is positive definite. */
+static bool inv3_spd(double a[3][3], double out[3][3]) {
+    if (!(a[0][0] > 0.0) || !(a[0][0] * a[1][1] - a[0][1] * a[1][0] > 0.0)) {
+        return false;
+    }
+    double c00 = a[1][1] * a[2][2] - a[1][2] * a[2][1], c01 = a[1][2] * a[2][0] - a[1][0] * a[2][2];
+    double c02 = a[1][0] * a[2][1] - a[1][1] * a[2][0];
+    double det = a[0][0] * c00 + a[0][1] * c01 + a[0][2] * c02;
+    if (!(det > 0.0)) {
+        return false;
+    }
+    out[0][0] = c00 / det;
+    out[0][1] = out[1][0] = c01 / det;
+    out[0][2] = out[2][0] = c02 / det;
+    out[1][1] = (a[0][0] * a[2][2] - a[0][2] * a[2][0]) / det;
+    out[1][2] = out[2][1] = (a[0][2] * a[1][0] - a[0][0] * a[1][2]) / det;
+    out[2][2] = (a[0][0] * a[1][1] - a[0][1] * a[1][0]) / det;
+    return true;
+}
+
+/* One Gauss-Newton step of the weighted rigid fit over the matched detections: the residual of detection
+ * i on its known cone, e = c + R(rot) a_i - q_k, weighted by the inverse of its matching covariance;
+ * parameters (rot, cx, cy). Moves h; cov_out (when not NULL) gets the fit's covariance (the inverse of
+ * the normal matrix at the pose before the step). False when the normal matrix is singular (h unchanged). */
+static bool gn_step(const cs_reloc_t *r, const uint32_t *pair, double extra_m2, cs_reloc_hyp_t *h,
+                    double cov_out[3][3]) {
+    double sn, cn;
+    cs_sincos(h->rot_rad, &sn, &cn);
+    double hm[3][3] = {{0.0}}, gv[3] = {0.0};
+    uint32_t n = 0;
+    for (uint32_t i = 0; i < r->s_n_det; i++) {
+        uint32_t k = pair[i];
+        if (k == CS_SLOT_NONE) {
+            continue;
+        }
+        const cs_reloc_det_t *d = &r->s_det[i];
+        double ax = d->x_m - r->s_cx_m, ay = d->y_m - r->s_cy_m;
+        double rx = cn * ax - sn * ay, ry = sn * ax + cn * ay;
+        double e[2] = {h->cx_m + rx - r->known[k].lm.mx_m, h->cy_m + ry - r->known[k].lm.my_m};
+        double sxx, sxy, syy;
+        det_cov(d, &r->known[k], cn, sn, extra_m2, &sxx, &sxy, &syy);
+        double det = sxx * syy - sxy * sxy;
+        if (!(det > 0.0)) {
+            continue;
+        }
+        double w[2][2] = {{syy / det, -sxy / det}, {-sxy / det, sxx / det}};
+        /* J = [d/d rot, d/d cx, d/d cy] = [[-ry, 1, 0], [rx, 0, 1]] */
+        double j[2][3] = {{-ry, 1.0, 0.0}, {rx, 0.0, 1.0}};
+        for (int a = 0; a < 3; a++) {
+            double wj0 = w[0][0] * j[0][a] + w[0][1] * j[1][a], wj1 = w[1][0] * j[0][a] + w[1][1] * j[1][a];
+            gv[a] += wj0 * e[0] + wj1 * e[1];
+            for (int b = 0; b < 3; b++) {
+                hm[a][b] += wj0 * j[0][b] + wj1 * j[1][b];
+            }
+        }
+        n++;
+    }
+    double inv[3][3];
+    if (n < 2 || !inv3_spd(hm, inv)) {
+        return false;
+    }
+    double dl[3];
+    for (int a = 0; a < 3; a++) {
+        dl[a] = -(inv[a][0] * gv[0] + inv[a][1] * gv[1] + inv[a][2] * gv[2]);
+    }
+    h->rot_rad = cs_wrap_pi(h->rot_rad + dl[0]);
+    h->cx_m += dl[1];
+    h->cy_m += dl[2];
+    if (cov_out != NULL) {
+        memcpy(cov_out, inv, sizeof inv);
+    }
+    return true;
+}
+
+/* The known cones matched by DIRECT_MIN_DETS detections or more (pair: each detection's known cone under
+ * h) and the chi^2 of their residuals: each such cone's detections fused by their information (each
+ * detection's own covariance rotated into the world, plus the odometry's drift at it) against the known
+ * cone (its covariance added). This is what tells a wrong map: each detection alone is metres wide
+ * across its bearing and lets a straight of another track pass, but twenty of them fused place the cone
+ * to a few centimetres, and a cone 0.4 m off shows. Counted in r->det_count / det_info (left all zero). */
+static uint32_t cones_matched(cs_reloc_t *r, const cs_reloc_hyp_t *h, const uint32_t *pair, double *chi2) {
+    double sn, cn;
+    cs_sincos(h->rot_rad, &sn, &cn);
+    for (uint32_t i = 0; i < r->s_n_det; i++) {
+        uint32_t k = pair[i];
+        if (k == CS_SLOT_NONE) {
+            continue;
+        }
+        const cs_reloc_det_t *d = &r->s_det[i];
+        double ax = d->x_m - r->s_cx_m, ay = d->y_m - r->s_cy_m;
+        double px = h->cx_m + cn * ax - sn * ay, py = h->cy_m + sn * ax + cn * ay;
+        cs_map_lm_t zero;
+        memset(&zero, 0, sizeof zero);
+        double sxx, sxy, syy;
+        det_cov(d, &zero, cn, sn, 0.0, &sxx, &sxy, &syy);
+        double det = sxx * syy - sxy * sxy; /* > 0: the detection's variances carry the floor */
+        double ixx = syy / det, ixy = -sxy / det, iyy = sxx / det;
+        double *a = r->det_info[k];
+        a[0] += ixx;
+        a[1] += ixy;
+        a[2] += iyy;
+        a[3] += ixx * px + ixy * py;
+        a[4] += ixy * px + iyy * py;
+        r->det_count[k]++;
+    }
+    uint32_t n = 0;
+    *chi2 = 0.0;
+    for (uint32_t i = 0; i < r->s_n_det; i++) {
+        uint32_t k = pair[i];
+        if (k == CS_SLOT_NONE || r->det_count[k] == 0) {
+            continue; /* (a cone already summed and cleared) */
+        }
+        double *a = r->det_info[k], det = a[0] * a[2] - a[1] * a[1];
+        if (r->det_count[k] >= DIRECT_MIN_DETS && det > 0.0) {
+            double pxx = a[2] / det, pxy = -a[1] / det, pyy = a[0] / det;
+            double dx = pxx * a[3] + pxy * a[4] - r->known[k].lm.mx_m,
+                   dy = pxy * a[3] + pyy * a[4] - r->known[k].lm.my_m;
+            double sxx = pxx + r->known[k].lm.pxx_m2, sxy = pxy + r->known[k].lm.pxy_m2,
+                   syy = pyy + r->known[k].lm.pyy_m2;
+            double ds = sxx * syy - sxy * sxy;
+            if (ds > 0.0) {
+                *chi2 += (syy * dx * dx - 2.0 * sxy * dx * dy + sxx * dy * dy) / ds;
+                n++;
+            }
+        }
+        r->det_count[k] = 0;
+        memset(a, 0, sizeof r->det_info[k]);
+    }
+    return n;
+}
+
+/* The direct search's fit of one hypothesis: DIRECT_ROUNDS of matching and a Gauss-Newton step (the
+ * first with the hypothesis's slack), then the final matches: the cones matched, the conflicts, the chi^2
+ * and the RMS (reported only). */
+static void fit_direct(cs_slam_t *slam, cs_reloc_hyp_t *h) {
+    cs_reloc_t *r = &slam->reloc;
+    uint32_t pair[CS_RELOC_DETS];
+    double d2[CS_RELOC_DETS];
+    uint32_t conflicts;
+    for (int round = 0; round < DIRECT_ROUNDS; round++) {
+        double extra = round < DIRECT_SLACK_ROUNDS ? DIRECT_SLACK_M2 : 0.0;
+        (void)match_dets(slam, h, extra, pair, d2, &conflicts);
+        (void)gn_step(r, pair, extra, h, NULL);
+    }
+    h->n_det = match_dets(slam, h, 0.0, pair, d2, &conflicts);
+    h->conflicts = conflicts;
+    h->n = cones_matched(r, h, pair, &h->nis_sum);
+    double sn, cn, sse = 0.0;
+    cs_sincos(h->rot_rad, &sn, &cn);
+    for (uint32_t i = 0; i < r->s_n_det; i++) {
+        if (pair[i] != CS_SLOT_NONE) {
+            const cs_reloc_det_t *d = &r->s_det[i];
+            double lx = d->x_m - r->s_cx_m, ly = d->y_m - r->s_cy_m;
+            double dx = h->cx_m + cn * lx - sn * ly - r->known[pair[i]].lm.mx_m;
+            double dy = h->cy_m + sn * lx + cn * ly - r->known[pair[i]].lm.my_m;
+            sse += dx * dx + dy * dy;
+        }
+    }
+    h->rms_m = h->n_det > 0 ? cs_sqrt(sse / (double)h->n_det) : HUGE_VAL;
+}
+
+/* The 99 % point of chi^2 with k degrees of freedom (Wilson-Hilferty; within 1 % for k >= 3). */
+static double chi2_99(double k) {
+    double v = 2.0 / (9.0 * k), t = 1.0 - v + CHI2_Z99 * cs_sqrt(v);
+    return k * t * t * t;
+}
+
+/* The direct search's verification of h beyond the rival rule: enough cones, a fraction of the detections
+ * matched, few conflicts, the matched cones' chi^2 (cones_matched) within its 99 % bound at 2 n - 3
+ * degrees of freedom (two per cone, three fitted). */
+static bool direct_ok(const cs_params_t *p, const cs_reloc_t *r, const cs_reloc_hyp_t *h) {
+    return h->n >= p->reloc_direct_min_matches && (double)h->n_det >= p->reloc_min_match_frac * (double)r->s_n_det &&
+           4u * h->conflicts <= h->n_det && h->nis_sum <= chi2_99(2.0 * (double)h->n - 3.0);
+}
+
+/* The hint itself as a hypothesis of the direct search (the car started at it): fitted unless the vote
+ * found one near it or the list is full of better-voted ones. */
+static void offer_hint(cs_reloc_t *r) {
+    double sn, cn;
+    cs_sincos(r->hint.yaw_rad, &sn, &cn);
+    cs_reloc_hyp_t h;
+    memset(&h, 0, sizeof h);
+    h.rot_rad = r->hint.yaw_rad;
+    h.cx_m = r->hint.x_m + cn * r->s_cx_m - sn * r->s_cy_m;
+    h.cy_m = r->hint.y_m + sn * r->s_cx_m + cn * r->s_cy_m;
+    top_offer(r, &h);
+}
+
 /* One slice of fitting; true when every voted hypothesis is fitted. */
 static bool fit_slice(cs_slam_t *slam, double *work) {
     cs_reloc_t *r = &slam->reloc;
@@ -808,6 +1121,14 @@ static bool fit_slice(cs_slam_t *slam, double *work) {
             return false;
         }
         cs_reloc_hyp_t *h = &r->top[r->fit_cursor++];
+        if (r->direct) {
+            fit_direct(slam, h);
+            if (!within_hint(r, h)) {
+                h->n = 0;
+            }
+            *work += (double)((DIRECT_ROUNDS + 1u) * (MATCH_UNITS + 4u) * r->s_n_det); /* a match and a step */
+            continue;
+        }
         uint32_t conflicts;
         for (int round = 0; round < 2; round++) {
             (void)match(slam, h, pair, d2, &conflicts);
@@ -822,6 +1143,46 @@ static bool fit_slice(cs_slam_t *slam, double *work) {
         }
         *work += 4.0 * (double)(MATCH_UNITS * r->s_n);
     }
+    return true;
+}
+
+static void found(cs_slam_t *slam, const cs_reloc_hyp_t *h, cs_time_us_t stamp_us);
+
+/* The direct search's pose covariance: the weighted fit's (the inverse of its normal matrix, scaled up
+ * when the matches' chi^2 per degree of freedom exceeds 1), carried to the car by its lever arm (dx, dy)
+ * from the centroid. False when the normal matrix is singular. */
+static bool direct_cov(const cs_slam_t *slam, const cs_reloc_hyp_t *h, double dx, double dy, cs_pose_estimate_t *est) {
+    const cs_reloc_t *r = &slam->reloc;
+    uint32_t pair[CS_RELOC_DETS];
+    double d2[CS_RELOC_DETS];
+    uint32_t conflicts;
+    (void)match_dets(slam, h, 0.0, pair, d2, &conflicts);
+    cs_reloc_hyp_t probe = *h; /* the step is only taken for its normal matrix */
+    double p[3][3];
+    if (!gn_step(r, pair, 0.0, &probe, p)) {
+        return false;
+    }
+    double dof = 2.0 * (double)h->n - 3.0, scale = dof > 0.0 && h->nis_sum > dof ? h->nis_sum / dof : 1.0;
+    /* (x, y, yaw) = centroid + R(rot) l, rot + odo yaw: rows of d/d(rot, cx, cy). */
+    const double j[3][3] = {{-dy, 1.0, 0.0}, {dx, 0.0, 1.0}, {1.0, 0.0, 0.0}};
+    for (int a = 0; a < 3; a++) {
+        for (int b = 0; b < 3; b++) {
+            double v = 0.0;
+            for (int u = 0; u < 3; u++) {
+                for (int w = 0; w < 3; w++) {
+                    v += j[a][u] * p[u][w] * j[b][w];
+                }
+            }
+            est->cov[a][b] = scale * v;
+        }
+    }
+    for (int a = 0; a < 3; a++) {
+        for (int b = 0; b < a; b++) {
+            est->cov[a][b] = est->cov[b][a]; /* symmetric to the bit */
+        }
+    }
+    est->cov[0][0] += COV_FLOOR_M2;
+    est->cov[1][1] += COV_FLOOR_M2;
     return true;
 }
 
@@ -840,6 +1201,11 @@ static void accept(cs_slam_t *slam, const cs_reloc_hyp_t *h, cs_time_us_t stamp_
     est.pose.x_m = h->cx_m + dx;
     est.pose.y_m = h->cy_m + dy;
     est.pose.yaw_rad = cs_wrap_pi(h->rot_rad + r->odo.yaw_rad);
+    if (r->direct && direct_cov(slam, h, dx, dy, &est)) {
+        adopt(slam, &est);
+        found(slam, h, stamp_us);
+        return;
+    }
     double s2 = h->rms_m * h->rms_m, floor_m2 = p->obs_sigma_range_m * p->obs_sigma_range_m;
     s2 = s2 > floor_m2 ? s2 : floor_m2;
     double sum_r2 = 0.0;
@@ -862,6 +1228,11 @@ static void accept(cs_slam_t *slam, const cs_reloc_hyp_t *h, cs_time_us_t stamp_
     est.cov[1][2] = est.cov[2][1] = var_t * dx;
     est.cov[2][2] = var_t;
     adopt(slam, &est);
+    found(slam, h, stamp_us);
+}
+
+static void found(cs_slam_t *slam, const cs_reloc_hyp_t *h, cs_time_us_t stamp_us) {
+    cs_reloc_t *r = &slam->reloc;
     r->phase = CS_RELOC_OFF;
     cs_backend_status_t *st = &slam->be.status;
     st->mode = CS_MODE_LOCALISING;
@@ -880,8 +1251,10 @@ static void decide(cs_slam_t *slam, cs_time_us_t stamp_us) {
     uint32_t best = CS_SLOT_NONE;
     for (uint32_t t = 0; t < r->n_top; t++) {
         const cs_reloc_hyp_t *h = &r->top[t];
-        if (best == CS_SLOT_NONE || h->n > r->top[best].n ||
-            (h->n == r->top[best].n && h->rms_m < r->top[best].rms_m)) {
+        /* (the direct search ranks equal counts by chi^2: its RMS mixes wide and narrow cones) */
+        bool better = r->direct ? h->nis_sum < r->top[best == CS_SLOT_NONE ? 0 : best].nis_sum
+                                : h->rms_m < r->top[best == CS_SLOT_NONE ? 0 : best].rms_m;
+        if (best == CS_SLOT_NONE || h->n > r->top[best].n || (h->n == r->top[best].n && better)) {
             best = t;
         }
     }
@@ -907,9 +1280,11 @@ static void decide(cs_slam_t *slam, cs_time_us_t stamp_us) {
         const cs_reloc_hyp_t *h = &r->top[best];
         st->reloc_matches = h->n;
         st->reloc_rms_m = h->rms_m;
-        ok = h->n >= p->reloc_min_matches && (double)h->n >= p->reloc_min_match_frac * (double)r->s_n &&
-             h->rms_m <= p->reloc_max_rms_m && (double)rival < p->reloc_ambiguity_ratio * (double)h->n &&
-             4u * h->conflicts <= h->n;
+        bool fit_ok = r->direct
+                          ? direct_ok(p, r, h)
+                          : h->n >= p->reloc_min_matches && (double)h->n >= p->reloc_min_match_frac * (double)r->s_n &&
+                                h->rms_m <= p->reloc_max_rms_m && 4u * h->conflicts <= h->n;
+        ok = fit_ok && (double)rival < p->reloc_ambiguity_ratio * (double)h->n;
     }
     if (ok) {
         accept(slam, &r->top[best], stamp_us);
@@ -917,7 +1292,9 @@ static void decide(cs_slam_t *slam, cs_time_us_t stamp_us) {
     }
     st->reloc_rejected++;
     r->phase = CS_RELOC_GATHER;
-    r->next_search_m = r->travel_m + p->reloc_retry_travel_m;
+    /* The direct search runs again on the next frame (its local map grows with every frame, standing or
+     * driving; a narrow window keeps it cheap), the other after more driving. */
+    r->next_search_m = r->travel_m + (r->direct ? 0.0 : p->reloc_retry_travel_m);
 }
 
 void cs_reloc_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *motion, const cs_obs_t *obs,
@@ -938,12 +1315,17 @@ void cs_reloc_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *m
         local_add(r, p, &obs[k]);
     }
     double work = 0.0;
+    /* (the direct search needs the local map only to vote: three cones seen twice make a vote) */
+    uint32_t ready_cones = r->direct ? MIN_VOTES : p->reloc_min_cones;
     if (r->phase == CS_RELOC_GATHER && r->travel_m >= p->reloc_min_travel_m && r->travel_m >= r->next_search_m &&
-        local_ready(r) >= p->reloc_min_cones) {
+        local_ready(r) >= ready_cones) {
         search_start(slam);
     }
     if (r->phase == CS_RELOC_VOTE && vote_slice(slam, &work)) {
         r->phase = CS_RELOC_FIT;
+        if (r->direct) {
+            offer_hint(r);
+        }
     }
     if (r->phase == CS_RELOC_FIT && fit_slice(slam, &work)) {
         decide(slam, stamp_us);
