@@ -166,8 +166,9 @@ static const cs_param_info_t k_table[] = {
         "the matched cones' RMS residual after the fit must be below this"),
     P_D("reloc", reloc_ambiguity_ratio, "1", 0.8, 0.0, 1.0,
         "a pose is refused when a rival 1.5 m or 0.2 rad away matches this fraction of its cones (a symmetric track)"),
-    P_D("reloc", reloc_direct_radius_m, "m", 2.0, -1.0, 1000.0, "a hint this narrow (radius >= 0) ... (-1: never)"),
-    P_D("reloc", reloc_direct_yaw_rad, "rad", 0.3, 0.0, 4.0,
+    P_D("reloc", reloc_direct_radius_m, "m", 30.0, -1.0, 1000.0,
+        "a hint this narrow (radius >= 0; 30: a resume within 1 s at 30 m/s) ... (-1: never)"),
+    P_D("reloc", reloc_direct_yaw_rad, "rad", 2.0, 0.0, 4.0,
         "... and heading window is informative: the pose is fitted on the first frames' detections, no placed local "
         "map awaited"),
     P_U("reloc", reloc_direct_min_matches, "1", 6.0, 3.0, 1000.0,

@@ -354,8 +354,15 @@ def test_power_cut_every_restart_resumes_and_no_cone_is_lost(power_cuts: dict) -
 # (the `moments` way),
 # 0.2-1.0 s gaps: 20/20 found, 0.9-83 s after the restart (median 7 s; the rival rule refuses straights),
 # 1 within 1 s and 0.3 m.
-@pytest.mark.xfail(strict=True, reason="re-localised in every restart, but after 2-3 s of driving, not 1 s: "
-                                       "MEASURED 0/19 and 1/20 within 0.3 m over 1-3 s (see the comment above)")
+# MEASURED (h10-reloc, two runs, the direct search for resumes up to 30 m / 2 rad): 20 of 20 resumed, 0
+# cones lost, 16 resp. 18 localised, 7/20 resp. 5/20 within 0.3 m. Within the bar: most LOCALISING
+# checkpoints, found on the first frames (excess 0.01-0.11 m). Not: LOCALISING restarts on a straight,
+# refused by the rival rule until a corner (found 1.7 s after the restart, excess 3.1-6.3 m over the
+# window), one with the car standing after the run's end (7 matched, rival 6, never found), and MAPPING
+# and CLOSING checkpoints (the map of an unclosed lap), as the lap-1 moment below: excess 3-26 m.
+@pytest.mark.xfail(strict=True, reason="re-localised in most restarts, but MAPPING/CLOSING checkpoints and straights "
+                                       "not within 1 s: MEASURED 7/20 and 5/20 within 0.3 m (before 0/19, 1/20; see "
+                                       "the comments above)")
 def test_power_cut_pose_recovered_within_a_second(power_cuts: dict) -> None:
     resumed = [r for r in power_cuts["rows"] if r.get("resumed")]
     assert resumed and all(r["localised"] and r["excess_m"] <= POSE_BAR_M for r in resumed), power_cuts["report"]
@@ -579,12 +586,18 @@ def test_resume_at_a_chosen_moment_keeps_every_cone(moments: dict, moment: str) 
     assert m["rows"][0]["localised"], m["report"]
 
 
-# MEASURED (03:29 UTC): gap 0 s (pose given) localised, excess 0.047 m (lap 1) / 0.133 m (lap 2); gaps 0.5
-# and 1 s now re-localised in both moments (before: never), but after 2-3 s of driving, so the window
-# 1-3 s after the restart holds dead-reckoning: excess 10.4 / 22.8 m (lap 1), 6.1 / 14.4 m (lap 2).
-@pytest.mark.xfail(strict=True, reason="re-localised after a restart gap, but not within 1 s of driving "
-                                       "(MEASURED: see the comment above)")
-@pytest.mark.parametrize("moment", sorted(MOMENTS))
+# MEASURED (h10-reloc, the direct search for hints up to reloc_direct_radius_m 30 m / 2 rad): lap 2
+# (LOCALISING checkpoint) gaps 0.5 and 1 s found on the second frame after the restart, excess 0.028 /
+# 0.010 m (before: found after 2-3 s of driving, excess 6.1 / 14.4 m): met. Lap 1 (MAPPING, the map ends
+# where the car drives next): gap 0.5 s found after 521 m (before 208 m), gap 1 s not found, excess 10.4 /
+# 22.8 m as before: the fused cones' chi^2 on this map is 100-250 against a bound of 36-39 at the pose the
+# search fits (the map of a lap not closed carries the filter's drift, which its covariances do not), and
+# on its first frames a rival 6-7 of 7.
+@pytest.mark.parametrize("moment", [
+    pytest.param("lap1_mapping", marks=pytest.mark.xfail(
+        strict=True, reason="a MAPPING checkpoint is not re-found within 1 s of driving after a gap (MEASURED: "
+                            "gap 0.5 s found after 521 m, 1 s never; excess 10.4 / 22.8 m; see the comment above)")),
+    "lap2_localising"])
 def test_resume_at_a_chosen_moment_recovers_the_pose(moments: dict, moment: str) -> None:
     m = moments[moment]
     assert all(r["localised"] and r["excess_m"] <= POSE_BAR_M for r in m["rows"]), m["report"]

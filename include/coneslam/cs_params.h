@@ -132,8 +132,8 @@ typedef struct {
     double reloc_min_match_frac;       /* ... and this fraction of the local map */
     double reloc_max_rms_m;            /* the matched cones' RMS residual after the fit must be below this */
     double reloc_ambiguity_ratio;      /* refused when a rival pose (1.5 m or 0.2 rad away) matches this fraction */
-    double reloc_direct_radius_m;      /* a hint within this radius (>= 0) ... */
-    double reloc_direct_yaw_rad;       /* ... and heading window is informative: the direct search (-1: never) */
+    double reloc_direct_radius_m;      /* a hint within this radius (>= 0; -1: never) ... */
+    double reloc_direct_yaw_rad;       /* ... and heading window is informative: the direct search */
     uint32_t reloc_direct_min_matches; /* the direct search: known cones matched (each by two detections) */
 
     /* --- map-update message --- */

@@ -20,7 +20,12 @@
  * and no rival pose 1.5 m or 0.2 rad away that matches nearly as many (a symmetric track: only the hint
  * can tell a skidpad's halves apart). The accepted pose is set in the filter with a covariance from the
  * fit and the mode becomes LOCALISING. Work is counted in pair tests and bounded per frame; a search
- * that fails is run again after reloc_retry_travel_m of driving. */
+ * that fails is run again after reloc_retry_travel_m of driving.
+ *
+ * With an informative hint (params.reloc_direct_*: a start pose with a radius, a resume) the direct
+ * search replaces the wait for a placed local map: the vote's hypotheses are fitted on the last frames'
+ * raw detections, each weighted by its own covariance, and verified by the same rules with the residual
+ * judged against the noise (each matched cone's detections fused, chi^2); see "the direct search". */
 #include "cs_reloc.h"
 
 #include <math.h>
@@ -285,8 +290,9 @@ cs_status_t cs_reloc_load(cs_slam_t *slam, const cs_known_map_t *map) {
     r->hint.yaw_rad = cs_wrap_pi(r->hint.yaw_rad);
     r->hint_radius_m = map->hint_radius_m;
     r->hint_yaw_rad = map->hint_yaw_rad;
-    /* A hint narrower than a straight's cone spacing (no shifted copy of the layout fits inside it) and a
-     * few degrees wide: the direct search (see "The direct search" below). */
+    /* A given start pose with a radius, or a resume within about a second of its checkpoint (the node's
+     * radius grows by resume_max_speed_mps per second of age): the direct search (see "The direct search"
+     * below). Wider, or no hint (global localisation): the placed-local-map search. */
     r->direct = r->hint_radius_m >= 0.0 && r->hint_radius_m <= slam->params.reloc_direct_radius_m &&
                 r->hint_yaw_rad <= slam->params.reloc_direct_yaw_rad;
     r->odo.x_m = r->odo.y_m = r->odo.yaw_rad = 0.0;
