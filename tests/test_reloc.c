@@ -1023,10 +1023,10 @@ static void camera_noise_hint_found(void) {
     g_p_miss = 0.0;
 }
 
-/* The direct search (a hint within reloc_direct_radius_m / reloc_direct_yaw_rad, here the widest: 2 m /
- * 0.3 rad) on the wrong map: the loop driven on its similar loop's map with the simulator's camera noise,
- * misses and false detections, the hint at the true start, a start every 20 m: never accepted, however
- * often it searches (every frame). And twice the same run: the same bits. */
+/* The direct search (a hint within reloc_direct_radius_m / reloc_direct_yaw_rad: the widest, and a start
+ * pose's 2 m / 0.3 rad) on the wrong map: the loop driven on its similar loop's map with the simulator's
+ * camera noise, misses and false detections, the hint at the true start, a start every 20 m: never
+ * accepted, however often it searches (every frame). And twice the same run: the same bits. */
 static void direct_search_wrong_map_refused(void) {
     build_loop(&g_track);
     build_loop2(&g_other);
@@ -1034,35 +1034,40 @@ static void direct_search_wrong_map_refused(void) {
     g_sigma_bearing_rad = 0.1;
     g_false_per_frame = 0.2;
     g_p_miss = 0.1;
-    uint32_t runs = 0, accepted = 0, searches = 0, worst_n = 0;
-    for (double s0 = 0.0; s0 < g_track.total_m; s0 += 20.0) {
-        cs_params_t p;
-        params_for(&p);
-        p.obs_sigma_range_m = 0.1;
-        p.obs_sigma_bearing_rad = 0.1;
-        cs_pose_t truth = track_pose(&g_track, s0);
-        CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, truth, 5), CS_OK);
-        uint32_t n = known_map(&g_other, 0.03, 11, g_known);
-        cs_known_map_t m = map_of(g_known, n, truth, p.reloc_direct_radius_m, p.reloc_direct_yaw_rad);
-        CS_CHECK_EQ_INT(cs_slam_load_map(&g_slam, &m), CS_OK);
-        drive_t d;
-        drive(&g_track, &g_slam, s0, 60.0, 10.0, 80 + (uint64_t)s0, false, &d);
-        cs_backend_status_t b;
-        CS_CHECK_EQ_INT(cs_slam_backend_status(&g_slam, &b), CS_OK);
-        runs++;
-        searches += b.reloc_searches;
-        if (b.reloc_found) {
-            accepted++;
-            printf("    accepted from s0 %.0f m: %u cones matched, rival %u, after %.1f m, error %.3f m\n", s0,
-                   b.reloc_matches, b.reloc_rival_matches, b.reloc_travel_m, d.err_at_find_m);
+    for (int w = 0; w < 2; w++) {
+        uint32_t runs = 0, accepted = 0, searches = 0, worst_n = 0;
+        double radius_m = 0.0, yaw_rad = 0.0;
+        for (double s0 = 0.0; s0 < g_track.total_m; s0 += 20.0) {
+            cs_params_t p;
+            params_for(&p);
+            p.obs_sigma_range_m = 0.1;
+            p.obs_sigma_bearing_rad = 0.1;
+            radius_m = w == 0 ? p.reloc_direct_radius_m : 2.0;
+            yaw_rad = w == 0 ? p.reloc_direct_yaw_rad : 0.3;
+            cs_pose_t truth = track_pose(&g_track, s0);
+            CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, truth, 5), CS_OK);
+            uint32_t n = known_map(&g_other, 0.03, 11, g_known);
+            cs_known_map_t m = map_of(g_known, n, truth, radius_m, yaw_rad);
+            CS_CHECK_EQ_INT(cs_slam_load_map(&g_slam, &m), CS_OK);
+            drive_t d;
+            drive(&g_track, &g_slam, s0, 60.0, 10.0, 80 + (uint64_t)s0, false, &d);
+            cs_backend_status_t b;
+            CS_CHECK_EQ_INT(cs_slam_backend_status(&g_slam, &b), CS_OK);
+            runs++;
+            searches += b.reloc_searches;
+            if (b.reloc_found) {
+                accepted++;
+                printf("    accepted from s0 %.0f m: %u cones matched, rival %u, after %.1f m, error %.3f m\n", s0,
+                       b.reloc_matches, b.reloc_rival_matches, b.reloc_travel_m, d.err_at_find_m);
+            }
+            worst_n = b.reloc_matches > worst_n ? b.reloc_matches : worst_n;
         }
-        worst_n = b.reloc_matches > worst_n ? b.reloc_matches : worst_n;
+        CS_CHECK_EQ_INT(accepted, 0);
+        CS_CHECK(searches > 10u * runs);
+        printf("  direct search (hint %.0f m / %.1f rad at the true start) on a similar loop's map, camera noise: %u "
+               "starts, %u searches, %u accepted (the most cones matched at a refusal: %u)\n",
+               radius_m, yaw_rad, runs, searches, accepted, worst_n);
     }
-    CS_CHECK_EQ_INT(accepted, 0);
-    CS_CHECK(searches > 10u * runs);
-    printf("  direct search (hint 2 m / 0.3 rad at the true start) on a similar loop's map, camera noise: %u starts, "
-           "%u searches, %u accepted (the most cones matched at a refusal: %u)\n",
-           runs, searches, accepted, worst_n);
     cs_pose_estimate_t e[2];
     for (int k = 0; k < 2; k++) {
         cs_params_t p;
