@@ -354,8 +354,15 @@ def test_power_cut_every_restart_resumes_and_no_cone_is_lost(power_cuts: dict) -
 # (the `moments` way),
 # 0.2-1.0 s gaps: 20/20 found, 0.9-83 s after the restart (median 7 s; the rival rule refuses straights),
 # 1 within 1 s and 0.3 m.
-@pytest.mark.xfail(strict=True, reason="re-localised in every restart, but after 2-3 s of driving, not 1 s: "
-                                       "MEASURED 0/19 and 1/20 within 0.3 m over 1-3 s (see the comment above)")
+# MEASURED (h10-reloc, two runs, the direct search for resumes up to 30 m / 2 rad): 20 of 20 resumed, 0
+# cones lost, 16 resp. 18 localised, 7/20 resp. 5/20 within 0.3 m. Within the bar: most LOCALISING
+# checkpoints, found on the first frames (excess 0.01-0.11 m). Not: LOCALISING restarts on a straight,
+# refused by the rival rule until a corner (found 1.7 s after the restart, excess 3.1-6.3 m over the
+# window), one with the car standing after the run's end (7 matched, rival 6, never found), and MAPPING
+# and CLOSING checkpoints (the map of an unclosed lap), as the lap-1 moment below: excess 3-26 m.
+@pytest.mark.xfail(strict=True, reason="re-localised in most restarts, but MAPPING/CLOSING checkpoints and straights "
+                                       "not within 1 s: MEASURED 7/20 and 5/20 within 0.3 m (before 0/19, 1/20; see "
+                                       "the comments above)")
 def test_power_cut_pose_recovered_within_a_second(power_cuts: dict) -> None:
     resumed = [r for r in power_cuts["rows"] if r.get("resumed")]
     assert resumed and all(r["localised"] and r["excess_m"] <= POSE_BAR_M for r in resumed), power_cuts["report"]
@@ -463,14 +470,9 @@ def test_known_map_start_with_a_search(searched_layouts: dict, layout: str) -> N
     assert m["rmse"] <= KNOWN_MAP_RMSE_M, m["report"]
 
 
-# MEASURED (seed 3, the hint 0.72 m / 0.05 rad off, window 1.5 m / 0.15 rad): skidpad found 4.1 s after
-# the first frame (3.0 s of driving, 17.8 m), acceleration 3.7 s (2.6 s, 14.7 m), pose RMSE after the find
-# 0.032 / 0.050 m; seeds 5000/5001 (windows 1 m / 0.1 rad and 2 m / 0.2 rad, the hint on the truth)
-# 2.0-2.7 s of driving. The local map keeps only detections placed to
-# within 0.8 m across their bearing (8 m at the simulator's 0.1 rad) and uses a cone once it is placed to
-# 0.2 m: the eight cones a search needs are the ones the car has nearly passed.
-@pytest.mark.xfail(strict=True, reason="the pose is found after 2-3 s of driving, not within the first second "
-                                       "(MEASURED: see the comment above)")
+# The hint's window (1.5 m / 0.15 rad) is narrow enough for the direct search (docs/backend.md): the pose
+# is fitted on the raw detections of the first frames, so it is found while the car still stands (before:
+# 2.6-3.0 s of driving, the placed local map's eight cones).
 @pytest.mark.parametrize("layout", ["skidpad", "acceleration"])
 def test_known_map_search_within_the_first_second(searched_layouts: dict, layout: str) -> None:
     m = searched_layouts[layout]
@@ -481,8 +483,11 @@ def test_relocalising_is_reported_and_checkpointed(build_dir: Path, layout_runs:
     """While the pose is searched for: stats.json and events.csv say RELOCALISING, and a checkpoint then
     carries mode RELOCALISING (the map file's mode names include it) and reads back."""
     d = _out("relocalising")
-    cut = _truncate_run(layout_runs["skidpad"], d / "cut_run", 1.5)  # standing at the start: not found yet
-    ini = _ini(d, "[persist]\ncheckpoint_period_s = 0.2\nstart_map_hint_radius_m = 1\nstart_map_hint_yaw_rad = 0.1\n")
+    cut = _truncate_run(layout_runs["skidpad"], d / "cut_run", 1.5)  # standing at the start: not found yet ...
+    # ... by the placed-local-map search: the direct search (a hint this narrow) finds the pose standing, so it
+    # is turned off here to hold the core in RELOCALISING.
+    ini = _ini(d, "[persist]\ncheckpoint_period_s = 0.2\nstart_map_hint_radius_m = 1\nstart_map_hint_yaw_rad = 0.1\n"
+                  "[reloc]\nreloc_direct_radius_m = -1\n")
     r = run_replay(cut, d / "run", seed=1, node=node_binary(build_dir), config=ini,
                    extra_args=["--map", str(REPO_ROOT / "tracks" / "skidpad.csv"), "--checkpoint-dir", str(d / "ck")])
     assert r.stats["backend"]["mode"] == "RELOCALISING", r.stats["backend"]
@@ -581,12 +586,18 @@ def test_resume_at_a_chosen_moment_keeps_every_cone(moments: dict, moment: str) 
     assert m["rows"][0]["localised"], m["report"]
 
 
-# MEASURED (03:29 UTC): gap 0 s (pose given) localised, excess 0.047 m (lap 1) / 0.133 m (lap 2); gaps 0.5
-# and 1 s now re-localised in both moments (before: never), but after 2-3 s of driving, so the window
-# 1-3 s after the restart holds dead-reckoning: excess 10.4 / 22.8 m (lap 1), 6.1 / 14.4 m (lap 2).
-@pytest.mark.xfail(strict=True, reason="re-localised after a restart gap, but not within 1 s of driving "
-                                       "(MEASURED: see the comment above)")
-@pytest.mark.parametrize("moment", sorted(MOMENTS))
+# MEASURED (h10-reloc, the direct search for hints up to reloc_direct_radius_m 30 m / 2 rad): lap 2
+# (LOCALISING checkpoint) gaps 0.5 and 1 s found on the second frame after the restart, excess 0.028 /
+# 0.010 m (before: found after 2-3 s of driving, excess 6.1 / 14.4 m): met. Lap 1 (MAPPING, the map ends
+# where the car drives next): gap 0.5 s found after 521 m (before 208 m), gap 1 s not found, excess 10.4 /
+# 22.8 m as before: the fused cones' chi^2 on this map is 100-250 against a bound of 36-39 at the pose the
+# search fits (the map of a lap not closed carries the filter's drift, which its covariances do not), and
+# on its first frames a rival 6-7 of 7.
+@pytest.mark.parametrize("moment", [
+    pytest.param("lap1_mapping", marks=pytest.mark.xfail(
+        strict=True, reason="a MAPPING checkpoint is not re-found within 1 s of driving after a gap (MEASURED: "
+                            "gap 0.5 s found after 521 m, 1 s never; excess 10.4 / 22.8 m; see the comment above)")),
+    "lap2_localising"])
 def test_resume_at_a_chosen_moment_recovers_the_pose(moments: dict, moment: str) -> None:
     m = moments[moment]
     assert all(r["localised"] and r["excess_m"] <= POSE_BAR_M for r in m["rows"]), m["report"]
