@@ -29,6 +29,12 @@ void cs_ekf_adopt(cs_slam_t *slam, const cs_pose_estimate_t *pose, const cs_map_
 /* The filter seen by the back-end (cs_slam.c): the pose its map is consistent with (FastSLAM: the
  * best particle's; EKF: the estimate), its spatial grid of landmark slots, a landmark by slot. */
 cs_pose_t cs_filter_map_pose(const cs_slam_t *slam);
+/* The landmark slots (ids mod CS_MAX_LANDMARKS) the filter uses: CS_EKF_MAX_SLOTS or CS_MAX_LANDMARKS
+ * (equal at the default capacities, not in general: cs_config.h). */
+static inline uint32_t cs_filter_slot_capacity(const cs_slam_t *slam) {
+    /* NOLINTNEXTLINE(bugprone-branch-clone) */
+    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS : (uint32_t)CS_MAX_LANDMARKS;
+}
 const cs_grid_t *cs_filter_grid(const cs_slam_t *slam);
 bool cs_filter_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out);
 cs_pose_t cs_fs_best_pose(const cs_slam_t *slam);

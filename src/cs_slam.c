@@ -61,11 +61,6 @@ static bool ready(const cs_slam_t *slam) {
     return slam != NULL && slam->magic == CS_MAGIC;
 }
 
-static uint32_t slot_capacity(const cs_slam_t *slam) {
-    /* Equal at the default capacities, not in general (cs_config.h). */
-    /* NOLINTNEXTLINE(bugprone-branch-clone) */
-    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS : (uint32_t)CS_MAX_LANDMARKS;
-}
 
 static bool landmark_at(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out) {
     return slam->algorithm == CS_ALGO_EKF ? cs_ekf_landmark(slam, slot, out) : cs_fs_landmark(slam, slot, out);
@@ -88,7 +83,7 @@ const cs_grid_t *cs_filter_grid(const cs_slam_t *slam) {
 }
 
 bool cs_filter_landmark(const cs_slam_t *slam, uint32_t slot, cs_landmark_t *out) {
-    return slot < slot_capacity(slam) && landmark_at(slam, slot, out);
+    return slot < cs_filter_slot_capacity(slam) && landmark_at(slam, slot, out);
 }
 
 cs_status_t cs_slam_init(cs_slam_t *slam, cs_algorithm_t algorithm, const cs_params_t *params, cs_pose_t start,
@@ -263,7 +258,7 @@ bool cs_slam_map_next(const cs_slam_t *slam, cs_map_iter_t *it, cs_landmark_t *o
     if (!ready(slam) || it == NULL || out == NULL) {
         return false;
     }
-    uint32_t cap = slot_capacity(slam);
+    uint32_t cap = cs_filter_slot_capacity(slam);
     while (it->next_slot < cap) {
         uint32_t slot = it->next_slot++;
         if (landmark_at(slam, slot, out) && out->confirmed) {
@@ -291,7 +286,7 @@ cs_status_t cs_slam_changes(cs_slam_t *slam, cs_map_change_t *out, uint32_t cap,
     if (!ready(slam)) {
         return CS_E_STATE;
     }
-    uint32_t slots = slot_capacity(slam);
+    uint32_t slots = cs_filter_slot_capacity(slam);
     CS_ASSERT(slam->change_cursor < slots); /* set only to a visited slot or 0 */
     double thr2 = slam->params.map_update_threshold_m * slam->params.map_update_threshold_m;
     uint32_t n = 0;

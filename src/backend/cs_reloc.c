@@ -74,11 +74,6 @@ static cs_tag_t votes_tag(const uint8_t votes[4]) {
     return tag;
 }
 
-static uint32_t slot_capacity(const cs_slam_t *slam) {
-    /* Equal at the default capacities, not in general (cs_config.h). */
-    /* NOLINTNEXTLINE(bugprone-branch-clone) */
-    return slam->algorithm == CS_ALGO_EKF ? (uint32_t)CS_EKF_MAX_SLOTS : (uint32_t)CS_MAX_LANDMARKS;
-}
 
 void cs_reloc_init(cs_slam_t *slam) {
     slam->reloc.phase = CS_RELOC_OFF;
@@ -128,7 +123,7 @@ static cs_status_t validate(const cs_slam_t *slam, const cs_known_map_t *map) {
             return CS_E_ARG;
         }
     }
-    if (map->n_cones > slot_capacity(slam)) {
+    if (map->n_cones > cs_filter_slot_capacity(slam)) {
         return CS_E_FULL;
     }
     return CS_OK;
@@ -161,7 +156,7 @@ static void to_map_lm(const cs_landmark_t *c, cs_map_lm_t *out) {
  * the adoption keeps them (it keeps a slot that holds the generation it is handed). */
 static void assign_slots(cs_slam_t *slam, uint32_t n) {
     cs_reloc_t *r = &slam->reloc;
-    uint32_t cap = slot_capacity(slam);
+    uint32_t cap = cs_filter_slot_capacity(slam);
     for (uint32_t s = 0; s < CS_MAX_LANDMARKS; s++) {
         r->known_of_slot[s] = CS_SLOT_NONE;
     }
