@@ -20,6 +20,8 @@
 #define CONESLAM_CS_MATH_H
 
 #include <math.h> /* sqrt() only, for the inline cs_sqrt */
+#include <stdbool.h>
+#include <stdint.h>
 
 /* Nearest doubles to pi, 2 pi, pi/2 (CS_TWO_PI and CS_HALF_PI are exactly 2x and 0.5x CS_PI). */
 #define CS_PI 3.14159265358979323846
@@ -83,6 +85,44 @@ static inline double cs_wrap_pi(double a) {
  */
 static inline double cs_hypot2(double x, double y) {
     return cs_sqrt(x * x + y * y);
+}
+
+/*
+ * The least-squares rigid 2-D fit (Procrustes) of point pairs p_i -> q_i: the rotation R that minimises
+ * sum |R (p_i - mean p) - (q_i - mean q)|^2, in two passes over the same pairs: cs_procrustes_add_mean
+ * for each pair, cs_procrustes_means (false below two pairs), cs_procrustes_add_cross for each pair
+ * again, then cs_procrustes_rotation. The translation that goes with it is q_mean - R p_mean (bx, by
+ * and ax, ay after cs_procrustes_means); the caller forms it in its own frame.
+ */
+typedef struct {
+    double ax, ay;     /* sum, then mean, of p */
+    double bx, by;     /* sum, then mean, of q */
+    double sdot;       /* sum (p - mean p) . (q - mean q) */
+    double scross;     /* sum (p - mean p) x (q - mean q) */
+    uint32_t n;        /* pairs added in the first pass */
+} cs_procrustes_t;
+
+static inline void cs_procrustes_add_mean(cs_procrustes_t *f, double px, double py, double qx, double qy) {
+    f->ax += px, f->ay += py, f->bx += qx, f->by += qy;
+    f->n++;
+}
+
+static inline bool cs_procrustes_means(cs_procrustes_t *f) {
+    if (f->n < 2) {
+        return false;
+    }
+    f->ax /= f->n, f->ay /= f->n, f->bx /= f->n, f->by /= f->n;
+    return true;
+}
+
+static inline void cs_procrustes_add_cross(cs_procrustes_t *f, double px, double py, double qx, double qy) {
+    px -= f->ax, py -= f->ay, qx -= f->bx, qy -= f->by;
+    f->sdot += px * qx + py * qy;
+    f->scross += px * qy - py * qx;
+}
+
+static inline double cs_procrustes_rotation(const cs_procrustes_t *f) {
+    return cs_atan2(f->scross, f->sdot);
 }
 
 #endif

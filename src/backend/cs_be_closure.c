@@ -166,37 +166,31 @@ static uint32_t match(const cs_params_t *p, const cs_pose_t *pivot, const hypoth
 /* Least-squares rigid fit of the matched pairs about the pivot; sets h's transform, n and rms. */
 static void fit(const cs_pose_t *pivot, const cone_t *loc, uint32_t nl, const cone_t *sto,
                 const uint32_t *pair_of_local, hypothesis_t *h) {
-    double ax = 0, ay = 0, bx = 0, by = 0;
-    uint32_t n = 0;
+    cs_procrustes_t f = {0};
     for (uint32_t i = 0; i < nl; i++) {
         if (pair_of_local[i] != UINT32_MAX) {
-            ax += loc[i].x_m - pivot->x_m;
-            ay += loc[i].y_m - pivot->y_m;
-            bx += sto[pair_of_local[i]].x_m - pivot->x_m;
-            by += sto[pair_of_local[i]].y_m - pivot->y_m;
-            n++;
+            const cone_t *q = &sto[pair_of_local[i]];
+            cs_procrustes_add_mean(&f, loc[i].x_m - pivot->x_m, loc[i].y_m - pivot->y_m, q->x_m - pivot->x_m,
+                                   q->y_m - pivot->y_m);
         }
     }
-    h->n = n;
-    if (n < 2) {
+    h->n = f.n;
+    if (!cs_procrustes_means(&f)) {
         h->rms_m = HUGE_VAL;
         return;
     }
-    ax /= n, ay /= n, bx /= n, by /= n;
-    double sdot = 0, scross = 0;
     for (uint32_t i = 0; i < nl; i++) {
         if (pair_of_local[i] != UINT32_MAX) {
-            double px = loc[i].x_m - pivot->x_m - ax, py = loc[i].y_m - pivot->y_m - ay;
-            double qx = sto[pair_of_local[i]].x_m - pivot->x_m - bx, qy = sto[pair_of_local[i]].y_m - pivot->y_m - by;
-            sdot += px * qx + py * qy;
-            scross += px * qy - py * qx;
+            const cone_t *q = &sto[pair_of_local[i]];
+            cs_procrustes_add_cross(&f, loc[i].x_m - pivot->x_m, loc[i].y_m - pivot->y_m, q->x_m - pivot->x_m,
+                                    q->y_m - pivot->y_m);
         }
     }
-    h->rot_rad = cs_atan2(scross, sdot);
+    h->rot_rad = cs_procrustes_rotation(&f);
     double sn, cn;
     cs_sincos(h->rot_rad, &sn, &cn);
-    h->tx_m = bx - (cn * ax - sn * ay);
-    h->ty_m = by - (sn * ax + cn * ay);
+    h->tx_m = f.bx - (cn * f.ax - sn * f.ay);
+    h->ty_m = f.by - (sn * f.ax + cn * f.ay);
     double sse = 0;
     for (uint32_t i = 0; i < nl; i++) {
         if (pair_of_local[i] != UINT32_MAX) {
@@ -206,7 +200,7 @@ static void fit(const cs_pose_t *pivot, const cone_t *loc, uint32_t nl, const co
             sse += dx * dx + dy * dy;
         }
     }
-    h->rms_m = cs_sqrt(sse / n);
+    h->rms_m = cs_sqrt(sse / f.n);
 }
 
 /* Local cones that, under the fitted transform, land near stored cones (within 2.5 m) but match none:

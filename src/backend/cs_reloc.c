@@ -775,37 +775,31 @@ static uint32_t match(const cs_slam_t *slam, const cs_reloc_hyp_t *h, uint32_t *
 /* Procrustes over the matched pairs: the rotation and the centroid's position that fit them best;
  * sets h's transform, n and rms. */
 static void fit(const cs_reloc_t *r, const uint32_t *pair, cs_reloc_hyp_t *h) {
-    double ax = 0, ay = 0, bx = 0, by = 0;
-    uint32_t n = 0;
+    cs_procrustes_t f = {0};
     for (uint32_t i = 0; i < r->s_n; i++) {
         if (pair[i] != CS_SLOT_NONE) {
-            ax += r->s_x_m[i] - r->s_cx_m;
-            ay += r->s_y_m[i] - r->s_cy_m;
-            bx += r->known[pair[i]].lm.mx_m - r->ref_x_m;
-            by += r->known[pair[i]].lm.my_m - r->ref_y_m;
-            n++;
+            const cs_lm_t *q = &r->known[pair[i]].lm;
+            cs_procrustes_add_mean(&f, r->s_x_m[i] - r->s_cx_m, r->s_y_m[i] - r->s_cy_m, q->mx_m - r->ref_x_m,
+                                   q->my_m - r->ref_y_m);
         }
     }
-    h->n = n;
-    if (n < 2) {
+    h->n = f.n;
+    if (!cs_procrustes_means(&f)) {
         h->rms_m = HUGE_VAL;
         return;
     }
-    ax /= n, ay /= n, bx /= n, by /= n;
-    double sdot = 0, scross = 0;
     for (uint32_t i = 0; i < r->s_n; i++) {
         if (pair[i] != CS_SLOT_NONE) {
-            double px = r->s_x_m[i] - r->s_cx_m - ax, py = r->s_y_m[i] - r->s_cy_m - ay;
-            double qx = r->known[pair[i]].lm.mx_m - r->ref_x_m - bx, qy = r->known[pair[i]].lm.my_m - r->ref_y_m - by;
-            sdot += px * qx + py * qy;
-            scross += px * qy - py * qx;
+            const cs_lm_t *q = &r->known[pair[i]].lm;
+            cs_procrustes_add_cross(&f, r->s_x_m[i] - r->s_cx_m, r->s_y_m[i] - r->s_cy_m, q->mx_m - r->ref_x_m,
+                                    q->my_m - r->ref_y_m);
         }
     }
-    h->rot_rad = cs_atan2(scross, sdot);
+    h->rot_rad = cs_procrustes_rotation(&f);
     double sn, cn;
     cs_sincos(h->rot_rad, &sn, &cn);
-    h->cx_m = r->ref_x_m + bx - (cn * ax - sn * ay);
-    h->cy_m = r->ref_y_m + by - (sn * ax + cn * ay);
+    h->cx_m = r->ref_x_m + f.bx - (cn * f.ax - sn * f.ay);
+    h->cy_m = r->ref_y_m + f.by - (sn * f.ax + cn * f.ay);
     double sse = 0;
     for (uint32_t i = 0; i < r->s_n; i++) {
         if (pair[i] != CS_SLOT_NONE) {
@@ -815,7 +809,7 @@ static void fit(const cs_reloc_t *r, const uint32_t *pair, cs_reloc_hyp_t *h) {
             sse += dx * dx + dy * dy;
         }
     }
-    h->rms_m = cs_sqrt(sse / n);
+    h->rms_m = cs_sqrt(sse / f.n);
 }
 
 /* The car's start (the odometry frame's origin) in the world under h. */
