@@ -95,11 +95,11 @@ static inline double cs_hypot2(double x, double y) {
  * and ax, ay after cs_procrustes_means); the caller forms it in its own frame.
  */
 typedef struct {
-    double ax, ay;     /* sum, then mean, of p */
-    double bx, by;     /* sum, then mean, of q */
-    double sdot;       /* sum (p - mean p) . (q - mean q) */
-    double scross;     /* sum (p - mean p) x (q - mean q) */
-    uint32_t n;        /* pairs added in the first pass */
+    double ax, ay; /* sum, then mean, of p */
+    double bx, by; /* sum, then mean, of q */
+    double sdot;   /* sum (p - mean p) . (q - mean q) */
+    double scross; /* sum (p - mean p) x (q - mean q) */
+    uint32_t n;    /* pairs added in the first pass */
 } cs_procrustes_t;
 
 static inline void cs_procrustes_add_mean(cs_procrustes_t *f, double px, double py, double qx, double qy) {

@@ -25,6 +25,7 @@
 #include <unistd.h>
 
 #include "cs_dds.h"
+#include "cs_dds_reader.h"
 #include "cs_test.h"
 
 /* ddsi_serdata.h (dds_takecdr's samples) spells `asm` the GNU way; this file is ISO C11 (cs_dds.c does
@@ -200,16 +201,7 @@ static cs_dds_status_t status_input(void) {
 }
 
 static dds_entity_t reader_on(const dds_topic_descriptor_t *desc, const char *name, bool transient) {
-    dds_entity_t t = dds_create_topic(g_dds.participant, desc, name, NULL, NULL);
-    dds_qos_t *q = dds_create_qos();
-    dds_qset_reliability(q, DDS_RELIABILITY_RELIABLE, DDS_SECS(1));
-    dds_qset_durability(q, transient ? DDS_DURABILITY_TRANSIENT_LOCAL : DDS_DURABILITY_VOLATILE);
-    dds_qset_history(q, DDS_HISTORY_KEEP_LAST, 8);
-    const dds_data_representation_id_t reps[2] = {DDS_DATA_REPRESENTATION_XCDR1, DDS_DATA_REPRESENTATION_XCDR2};
-    dds_qset_data_representation(q, 2, reps);
-    dds_entity_t r = t < 0 ? t : dds_create_reader(g_dds.participant, t, q, NULL);
-    dds_delete_qos(q);
-    return r;
+    return cs_test_reader_on(g_dds.participant, desc, name, transient, true);
 }
 
 /* The serialised sample (encapsulation header first, as on the wire) carrying STAMP_US, waiting up to

@@ -14,6 +14,7 @@
 #include <unistd.h>
 
 #include "cs_dds.h"
+#include "cs_dds_reader.h"
 #include "cs_test.h"
 
 /* ---- a small CDR writer for hand-built samples ------------------------------------------------- */
@@ -295,14 +296,7 @@ static int64_t realtime_us(void) {
 }
 
 static dds_entity_t reader_on(const dds_topic_descriptor_t *desc, const char *name, bool transient) {
-    dds_entity_t t = dds_create_topic(g_dds.participant, desc, name, NULL, NULL);
-    dds_qos_t *q = dds_create_qos();
-    dds_qset_reliability(q, DDS_RELIABILITY_RELIABLE, DDS_SECS(1));
-    dds_qset_durability(q, transient ? DDS_DURABILITY_TRANSIENT_LOCAL : DDS_DURABILITY_VOLATILE);
-    dds_qset_history(q, DDS_HISTORY_KEEP_LAST, 8);
-    dds_entity_t r = dds_create_reader(g_dds.participant, t, q, NULL);
-    dds_delete_qos(q);
-    return r;
+    return cs_test_reader_on(g_dds.participant, desc, name, transient, false);
 }
 
 /* Takes one sample into a Cyclone-allocated (loaned) buffer, waiting up to 2 s. */

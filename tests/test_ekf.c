@@ -370,19 +370,25 @@ static void track_localisation(void *ctx, const cs_slam_t *slam, cs_time_us_t st
     }
 }
 
-static void adopt_fixed_map_localises(void) {
-    build(1.0, 0, 5.0);
-    cs_params_t p;
-    start(&p);
+/* g_lms: the scene's true cones as a known map, each with variance var_m2 on both axes and n_obs
+ * observations of its true colour. */
+static void scene_as_known_map(double var_m2, uint8_t n_obs) {
     for (uint32_t i = 0; i < g_scene.n_cones; i++) {
         memset(&g_lms[i], 0, sizeof g_lms[i]);
         g_lms[i].slot = CS_SLOT_NONE;
         g_lms[i].lm.mx_m = g_scene.x_m[i];
         g_lms[i].lm.my_m = g_scene.y_m[i];
-        g_lms[i].lm.pxx_m2 = g_lms[i].lm.pyy_m2 = 1e-4;
-        g_lms[i].lm.n_obs = 20;
-        g_lms[i].lm.votes[(int)g_scene.tag[i] - 1] = 20;
+        g_lms[i].lm.pxx_m2 = g_lms[i].lm.pyy_m2 = var_m2;
+        g_lms[i].lm.n_obs = n_obs;
+        g_lms[i].lm.votes[(int)g_scene.tag[i] - 1] = n_obs;
     }
+}
+
+static void adopt_fixed_map_localises(void) {
+    build(1.0, 0, 5.0);
+    cs_params_t p;
+    start(&p);
+    scene_as_known_map(1e-4, 20);
     cs_pose_estimate_t pose;
     memset(&pose, 0, sizeof pose);
     pose.pose = g_scene.start;
@@ -409,15 +415,7 @@ static void adopt_then_keep_mapping(void) {
     build(1.0, 0, 5.0);
     cs_params_t p;
     start(&p);
-    for (uint32_t i = 0; i < g_scene.n_cones; i++) {
-        memset(&g_lms[i], 0, sizeof g_lms[i]);
-        g_lms[i].slot = CS_SLOT_NONE;
-        g_lms[i].lm.mx_m = g_scene.x_m[i];
-        g_lms[i].lm.my_m = g_scene.y_m[i];
-        g_lms[i].lm.pxx_m2 = g_lms[i].lm.pyy_m2 = 0.04;
-        g_lms[i].lm.votes[(int)g_scene.tag[i] - 1] = 5;
-        g_lms[i].lm.n_obs = 5;
-    }
+    scene_as_known_map(0.04, 5);
     cs_ekf_adopt(&g_slam, &g_slam.estimate, g_lms, g_scene.n_cones, false);
     (void)cs_scene_run(&g_scene, &g_slam, NULL, NULL, NULL, NULL, 0);
     cs_scene_map_check_t mc;

@@ -88,13 +88,18 @@ static uint64_t digest(const cs_slam_t *slam) {
     return h;
 }
 
-static void deterministic(cs_algorithm_t algo) {
+/* g_scene: the default scene driven for the given laps; p: the parameters that go with it. */
+static void build_scene(double laps, cs_params_t *p) {
     cs_scene_config_t cfg;
     cs_scene_default_config(&cfg);
-    cfg.laps = 1.0;
+    cfg.laps = laps;
     cs_scene_build(&g_scene, &cfg);
+    cs_scene_params(&g_scene, p);
+}
+
+static void deterministic(cs_algorithm_t algo) {
     cs_params_t p;
-    cs_scene_params(&g_scene, &p);
+    build_scene(1.0, &p);
     CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, algo, &p, g_scene.start, 5), CS_OK);
     CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam2, algo, &p, g_scene.start, 5), CS_OK);
     (void)cs_scene_run(&g_scene, &g_slam, NULL, NULL, NULL, NULL, 0);
@@ -120,12 +125,8 @@ static void deterministic_ekf(void) {
 }
 
 static void map_changes(void) {
-    cs_scene_config_t cfg;
-    cs_scene_default_config(&cfg);
-    cfg.laps = 0.5;
-    cs_scene_build(&g_scene, &cfg);
     cs_params_t p;
-    cs_scene_params(&g_scene, &p);
+    build_scene(0.5, &p);
     CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_FASTSLAM2, &p, g_scene.start, 2), CS_OK);
     (void)cs_scene_run(&g_scene, &g_slam, NULL, NULL, NULL, NULL, 0);
     static cs_map_change_t ch[CS_MAX_LANDMARKS];
@@ -196,12 +197,8 @@ static void read_changes(void *ctx, const cs_slam_t *slam, cs_time_us_t stamp_us
 static void map_updates_while_driving(void) {
     /* Read the changes after every frame, as the node's publisher does: every landmark first comes as
      * NEW, landmarks that move by more than the threshold as UPDATED; a big threshold silences UPDATED. */
-    cs_scene_config_t cfg;
-    cs_scene_default_config(&cfg);
-    cfg.laps = 1.0;
-    cs_scene_build(&g_scene, &cfg);
     cs_params_t p;
-    cs_scene_params(&g_scene, &p);
+    build_scene(1.0, &p);
     p.map_update_threshold_m = 0.01;
     CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, g_scene.start, 3), CS_OK);
     change_log_t fine = {&g_slam, {0, 0, 0}, 0};
@@ -267,6 +264,24 @@ static void bad_arguments(void) {
     CS_CHECK_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_FASTSLAM2, &p, start, 1), CS_E_ARG);
 }
 
+/* The car standing at the origin: odometry at rest and a frame of n cones, both stamped at i x 66 ms. */
+static void still_frame(int i, uint32_t n, const cs_cone_obs_t *c) {
+    cs_odom_sample_t o = {0};
+    o.stamp_us = (cs_time_us_t)i * 66000;
+    CS_CHECK_EQ_INT(cs_slam_add_odometry(&g_slam, &o), CS_OK);
+    cs_frame_t f = {o.stamp_us, n, c};
+    CS_CHECK_EQ_INT(cs_slam_add_frame(&g_slam, &f), CS_OK);
+}
+
+/* The map's first landmark (zeroed, with a failed check, when the map is empty). */
+static cs_landmark_t first_landmark(void) {
+    cs_map_iter_t it = {0};
+    cs_landmark_t lm;
+    memset(&lm, 0, sizeof lm);
+    CS_CHECK(cs_slam_map_next(&g_slam, &it, &lm));
+    return lm;
+}
+
 /* A cone seen blue and then, now and then, with a swapped (yellow) tag: the swapped detections do not
  * found a second landmark beside it; the map keeps one blue cone. */
 static void swapped_colour_makes_no_duplicate(cs_algorithm_t algo) {
@@ -275,19 +290,12 @@ static void swapped_colour_makes_no_duplicate(cs_algorithm_t algo) {
     cs_pose_t start = {0, 0, 0};
     CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, algo, &p, start, 5), CS_OK);
     for (int i = 0; i < 30; i++) {
-        cs_odom_sample_t o = {0};
-        o.stamp_us = (cs_time_us_t)i * 66000;
-        CS_CHECK_EQ_INT(cs_slam_add_odometry(&g_slam, &o), CS_OK);
         cs_cone_obs_t c = {6.0, 1.5, (i % 5 == 4) ? CS_TAG_YELLOW : CS_TAG_BLUE};
-        cs_frame_t f = {o.stamp_us, 1, &c};
-        CS_CHECK_EQ_INT(cs_slam_add_frame(&g_slam, &f), CS_OK);
+        still_frame(i, 1, &c);
     }
     CS_CHECK_EQ_INT(cs_slam_map_count(&g_slam), 1);
     CS_CHECK_EQ_INT(cs_slam_counters(&g_slam)->landmarks_created, 1);
-    cs_map_iter_t it = {0};
-    cs_landmark_t lm;
-    CS_CHECK(cs_slam_map_next(&g_slam, &it, &lm));
-    CS_CHECK_EQ_INT(lm.tag, CS_TAG_BLUE);
+    CS_CHECK_EQ_INT(first_landmark().tag, CS_TAG_BLUE);
 }
 
 /* EKF delayed initialisation: a one-off detection (a false positive) never takes a row of the joint
@@ -298,12 +306,8 @@ static void ekf_probation(void) {
     cs_pose_t start = {0, 0, 0};
     CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, CS_ALGO_EKF, &p, start, 5), CS_OK);
     for (int i = 0; i < 12; i++) {
-        cs_odom_sample_t o = {0};
-        o.stamp_us = (cs_time_us_t)i * 66000;
-        CS_CHECK_EQ_INT(cs_slam_add_odometry(&g_slam, &o), CS_OK);
         cs_cone_obs_t c[2] = {{6.0, 1.5, CS_TAG_BLUE}, {4.0, -1.0, CS_TAG_YELLOW}};
-        cs_frame_t f = {o.stamp_us, i == 0 ? 2u : 1u, c}; /* the yellow one only in the first frame */
-        CS_CHECK_EQ_INT(cs_slam_add_frame(&g_slam, &f), CS_OK);
+        still_frame(i, i == 0 ? 2u : 1u, c); /* the yellow one only in the first frame */
         if (i == (int)p.lm_confirm_obs - 2) {
             CS_CHECK_EQ_INT(g_slam.u.ekf.n_lm, 0); /* both still on probation */
             CS_CHECK_EQ_INT(g_slam.u.ekf.n_tent, 2);
@@ -314,9 +318,7 @@ static void ekf_probation(void) {
     CS_CHECK_EQ_INT(cs_slam_map_count(&g_slam), 1);
     CS_CHECK_EQ_INT(cs_slam_counters(&g_slam)->landmarks_created, 2);
     CS_CHECK_EQ_INT(cs_slam_counters(&g_slam)->landmarks_removed, 1);
-    cs_map_iter_t it = {0};
-    cs_landmark_t lm;
-    CS_CHECK(cs_slam_map_next(&g_slam, &it, &lm));
+    cs_landmark_t lm = first_landmark();
     CS_CHECK_EQ_INT(lm.tag, CS_TAG_BLUE);
     CS_CHECK(lm.n_obs == 12);
     CS_CHECK_NEAR(lm.x_m, 6.0, 1e-6);
