@@ -1,8 +1,8 @@
-"""scripts/lint.sh fails on what it is there to catch (issue 16): a misformatted C file, a clang-tidy finding,
-a ruff finding and a type error each make it exit 1 and name the step, while the same small tree without
-the fault passes. Every case runs on a temporary copy (CS_LINT_ROOT) holding the repository's own
-.clang-format, .clang-tidy and pyproject.toml, so what is checked is the real configuration, and no bad file
-ever lands in the tree."""
+"""scripts/lint.sh fails on what it is there to catch (issue 16): a misformatted C file, a clang-tidy finding
+(a bug pattern; a function over 80 lines), a ruff finding and a type error each make it exit 1 and name the
+step, while the same small tree without the fault passes. Every case runs on a temporary copy (CS_LINT_ROOT)
+holding the repository's own .clang-format, .clang-tidy and pyproject.toml, so what is checked is the real
+configuration, and no bad file ever lands in the tree."""
 
 from __future__ import annotations
 
@@ -41,6 +41,9 @@ void cs_lint_clear(char *buf) {
     memset(buf, sizeof(int32_t), 0);
 }
 """
+# readability-function-size: a function of 85 lines, over the house limit of 80 (.clang-tidy).
+BAD_LENGTH_C = GOOD_C + "\nint32_t cs_lint_long(int32_t v) {\n" + "".join(
+    f"    v += {i};\n" for i in range(85)) + "    return v;\n}\n"
 
 GOOD_PY = '''"""A probe module for the lint test."""
 
@@ -98,6 +101,7 @@ def test_a_clean_tree_passes(tmp_path: Path) -> None:
 @pytest.mark.parametrize("step, c_text, py_text, says", [
     ("format", BAD_FORMAT_C, GOOD_PY, "cs_lint_probe.c"),
     ("tidy", BAD_TIDY_C, GOOD_PY, "bugprone-suspicious-memset-usage"),
+    ("tidy", BAD_LENGTH_C, GOOD_PY, "readability-function-size"),
     ("ruff", GOOD_C, BAD_RUFF_PY, "F401"),
     ("mypy", GOOD_C, BAD_TYPE_PY, "arg-type"),
 ])
