@@ -200,6 +200,9 @@ cs_status_t cs_slam_add_frame(cs_slam_t *slam, const cs_frame_t *frame) {
     }
     cs_obs_t obs[CS_MAX_CONES_PER_FRAME];
     uint32_t n = cs_obs_prepare(&slam->params, frame, obs, &slam->counters);
+    if (cs_reloc_holding(slam)) {
+        cs_reloc_first_frame(slam); /* a resume's gap: the hint moved on from the first odometry sample */
+    }
     cs_motion_t motion;
     bool extrapolated;
     cs_sync_advance(&slam->sync, frame->stamp_us, &motion, &extrapolated);

@@ -167,3 +167,8 @@ void cs_sync_peek_newest(const cs_sync_t *sync, cs_motion_t *out) {
         integrate(sync, newest, out);
     }
 }
+
+void cs_sync_controls(const cs_sync_t *sync, cs_time_us_t t, double *speed_mps, double *yaw_rate_radps) {
+    double var_rate;
+    controls_at(sync, t, speed_mps, yaw_rate_radps, &var_rate);
+}

@@ -574,6 +574,45 @@ static void offset_hint_found(void) {
     }
 }
 
+/* A resume after a restart's gap: the checkpoint's pose held GAP_S before the first odometry sample, the
+ * car driving on at SPEED meanwhile. The core moves the hint on at the first sample's speed and yaw rate
+ * (the estimate is near the truth from the first frame, not GAP_S x SPEED behind it) and finds the pose
+ * within the first second, in a window widened by what the gap may hide (reported as reloc_gap_s). The
+ * same checkpoint without the gap's fields (the hint taken as the pose at the first sample) is a pose
+ * SPEED x GAP_S off, which a given-pose start then localises from. */
+static void resume_gap_moves_the_hint(void) {
+    build_loop(&g_track);
+    const double gap_s = 0.8, speed = 8.0, s0 = 100.0;
+    for (int a = 0; a < 2; a++) {
+        cs_algorithm_t algo = a == 0 ? CS_ALGO_FASTSLAM2 : CS_ALGO_EKF;
+        cs_params_t p;
+        params_for(&p);
+        cs_pose_t ck = track_pose(&g_track, s0 - speed * gap_s), truth = track_pose(&g_track, s0);
+        CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, algo, &p, ck, 5), CS_OK);
+        uint32_t n = known_map(&g_track, 0.03, 11, g_known);
+        cs_known_map_t m = map_of(g_known, n, ck, 0.0, 0.0); /* the node's defaults: the checkpoint's pose */
+        m.hint_stamp_us = 1000000 - (cs_time_us_t)llround(gap_s * 1e6); /* drive() starts at 1 s */
+        m.hint_max_speed_mps = 30.0;
+        m.hint_max_accel_mps2 = 12.0;
+        m.hint_max_yaw_rate_radps = 2.0;
+        m.hint_max_yaw_accel_radps2 = 3.0;
+        CS_REQUIRE_EQ_INT(cs_slam_load_map(&g_slam, &m), CS_OK);
+        drive_t d;
+        drive(&g_track, &g_slam, s0, 60.0, speed, 6, true, &d);
+        cs_backend_status_t b;
+        CS_CHECK_EQ_INT(cs_slam_backend_status(&g_slam, &b), CS_OK);
+        CS_CHECK_NEAR(b.reloc_gap_s, gap_s, 1e-6);
+        CS_CHECK(b.reloc_found);
+        CS_CHECK(d.frames_to_find >= 1 && d.frames_to_find <= 10); /* within the first second (10 Hz) */
+        CS_CHECK(d.err_at_find_m <= 0.3);
+        CS_CHECK(d.final_err_m <= 0.3);
+        printf("  %s resume %.1f s after its checkpoint at %.0f m/s (%.1f m on): found after %u frames / %.1f m, "
+               "error %.3f m, final %.3f m, %u matches, rival %u\n",
+               algo_name(algo), gap_s, speed, hypot(truth.x_m - ck.x_m, truth.y_m - ck.y_m), d.frames_to_find,
+               b.reloc_travel_m, d.err_at_find_m, d.final_err_m, b.reloc_matches, b.reloc_rival_matches);
+    }
+}
+
 /* Another track's map: never found, reported, the map untouched, no crash. */
 static void other_track_not_found(void) {
     build_loop(&g_track);
@@ -746,6 +785,15 @@ static void bad_arguments(void) {
     CS_CHECK_EQ_INT(cs_slam_load_map(&g_slam, &m), CS_E_ARG);
     m = good;
     m.n_cones = 0;
+    CS_CHECK_EQ_INT(cs_slam_load_map(&g_slam, &m), CS_E_ARG);
+    m = good;
+    m.hint_max_accel_mps2 = -1.0; /* a resume's gap bounds: >= 0 and finite */
+    CS_CHECK_EQ_INT(cs_slam_load_map(&g_slam, &m), CS_E_ARG);
+    m = good;
+    m.hint_max_yaw_accel_radps2 = NAN;
+    CS_CHECK_EQ_INT(cs_slam_load_map(&g_slam, &m), CS_E_ARG);
+    m = good;
+    m.hint_stamp_us = -1;
     CS_CHECK_EQ_INT(cs_slam_load_map(&g_slam, &m), CS_E_ARG);
     const double bad_values[3] = {NAN, INFINITY, -INFINITY};
     for (int v = 0; v < 3; v++) {
@@ -1162,7 +1210,7 @@ static void no_heap(void) {
 
 CS_TEST_MAIN(CS_CASE(bad_arguments), CS_CASE(ids_and_calibration_kept), CS_CASE(skidpad_start_at_hint),
              CS_CASE(accel_start_at_hint), CS_CASE(small_window_first_frames), CS_CASE(global_search_finds_pose),
-             CS_CASE(offset_hint_found), CS_CASE(global_search_sweep), CS_CASE(camera_noise_hint_found),
+             CS_CASE(offset_hint_found), CS_CASE(resume_gap_moves_the_hint), CS_CASE(global_search_sweep), CS_CASE(camera_noise_hint_found),
              CS_CASE(direct_search_wrong_map_refused), CS_CASE(other_track_not_found), CS_CASE(similar_track_sweep),
              CS_CASE(symmetric_track_ambiguous), CS_CASE(skidpad_needs_hint_without_colour),
              CS_CASE(keep_mapping_maps_beyond), CS_CASE(deterministic), CS_CASE(no_heap))

@@ -122,9 +122,14 @@ static const cs_node_key_info_t k_node_keys[] = {
     N_DOUBLE("persist", resume_max_age_s, "s", "60", "0", "86400",
              "a checkpoint older than this at start is not resumed (live; 0: never resume)"),
     N_DOUBLE("persist", resume_max_speed_mps, "m/s", "30", "0", "100",
-             "resuming, the car is searched for within start_map_hint_radius_m + age x this of the checkpoint's pose"),
+             "resuming, the checkpoint's pose moves on over the gap at the first sample's speed and yaw rate; "
+             "the car is searched for within start_map_hint_radius_m + the smaller of gap x this ..."),
+    N_DOUBLE("persist", resume_max_accel_mps2, "m/s^2", "12", "0", "100",
+             "... and this x gap^2 / 2 (the speed's change over the gap), + 5 % of the distance moved"),
     N_DOUBLE("persist", resume_max_yaw_rate_radps, "rad/s", "2", "0", "20",
-             "... and its heading within start_map_hint_yaw_rad + age x this"),
+             "... and its heading within start_map_hint_yaw_rad + the smaller of gap x this ..."),
+    N_DOUBLE("persist", resume_max_yaw_accel_radps2, "rad/s^2", "3", "0", "100",
+             "... and this x gap^2 / 2 (the yaw rate's change over the gap)"),
 };
 
 #define N_NODE_KEYS (sizeof k_node_keys / sizeof k_node_keys[0])

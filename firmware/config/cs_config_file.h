@@ -77,8 +77,10 @@ typedef struct {
     char checkpoint_dir[256];         /* where checkpoint.map lives */
     double checkpoint_period_s;       /* a checkpoint this often (by frame stamp), and at every closure */
     double resume_max_age_s;          /* a checkpoint older than this is not resumed (0: never resume) */
-    double resume_max_speed_mps;      /* resume hint radius = start_map_hint_radius_m + age x this */
-    double resume_max_yaw_rate_radps; /* resume hint heading = start_map_hint_yaw_rad + age x this */
+    double resume_max_speed_mps;      /* a resume's window grows over the gap by at most this x gap ... */
+    double resume_max_accel_mps2;     /* ... and by at most this x gap^2 / 2 (the speed's change) */
+    double resume_max_yaw_rate_radps; /* a resume's heading window grows by at most this x gap ... */
+    double resume_max_yaw_accel_radps2; /* ... and by at most this x gap^2 / 2 (the yaw rate's change) */
 } cs_node_config_t;
 
 typedef enum {

@@ -443,8 +443,8 @@ typedef struct {
     cs_pose_t start; /* the filter's start pose */
     bool have_known; /* the node's known map holds a map to start on */
     bool keep_mapping;
+    bool resume; /* the known map is a checkpoint resumed after a gap (cs_resume_known_map) */
     cs_pose_t hint;
-    double age_s;
     cs_resume_rules_t rules;
 } replay_start_t;
 
@@ -465,8 +465,8 @@ static void start_from_resume(const args_t *a, ctx_t *ctx, persist_info_t *pi, r
     s->have_known = true;
     s->hint = known->have_pose ? known->pose : s->start;
     if (!known->have_pose) s->rules.hint_radius_m = -1.0;
-    s->age_s = a->resume_skip_s;
     s->keep_mapping = known->mode != CS_MODE_LOCALISING;
+    s->resume = true;
     /* What the checkpoint holds is done: the inputs after its stamp (and the restart's gap) follow. */
     ctx->skip_until_us = known->stamp_us + 1 + (int64_t)(a->resume_skip_s * 1e6);
     pi->start = "resume";
@@ -509,7 +509,8 @@ static bool choose_start(const args_t *a, const cs_node_config_t *cfg, const cs_
     s->start = replay->have_start ? replay->start : (cs_pose_t){0.0, 0.0, 0.0};
     s->hint = s->start;
     s->rules = (cs_resume_rules_t){cfg->start_map_hint_radius_m, cfg->start_map_hint_yaw_rad, cfg->resume_max_speed_mps,
-                                   cfg->resume_max_yaw_rate_radps};
+                                   cfg->resume_max_yaw_rate_radps, cfg->resume_max_accel_mps2,
+                                   cfg->resume_max_yaw_accel_radps2};
     pi->start = "none";
     pi->load_status = 1;
     pi->save_map = cfg->save_map[0] ? cfg->save_map : NULL;
@@ -541,7 +542,7 @@ static int init_core(const args_t *a, const cs_node_config_t *cfg, const replay_
     if (!s->have_known) {
         return GO_ON;
     }
-    cs_known_map_t km = cs_resume_known_map(&node->known, s->hint, s->age_s, &s->rules, s->keep_mapping);
+    cs_known_map_t km = cs_resume_known_map(&node->known, s->hint, &s->rules, s->keep_mapping, s->resume);
     st = cs_persist_load_map(&node->slam, &km);
     pi->load_status = (int)st;
     pi->start_cones = node->known.n_cones;

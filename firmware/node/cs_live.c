@@ -657,7 +657,8 @@ static void live_cycle_timing(live_t *L, int64_t cycle_start, int64_t period_us)
  * an unusable start_map is an error (exit 2: the operator asked for it). Fills *km when there is a map. */
 static int live_start_map(live_t *L, const cs_node_config_t *cfg, cs_known_map_t *km, cs_pose_t *start) {
     cs_resume_rules_t rules = {cfg->start_map_hint_radius_m, cfg->start_map_hint_yaw_rad, cfg->resume_max_speed_mps,
-                               cfg->resume_max_yaw_rate_radps};
+                               cfg->resume_max_yaw_rate_radps, cfg->resume_max_accel_mps2,
+                                   cfg->resume_max_yaw_accel_radps2};
     cs_mapfile_t *known = &L->node->known;
     L->start = "none";
     L->load_status = 1;
@@ -681,7 +682,7 @@ static int live_start_map(live_t *L, const cs_node_config_t *cfg, cs_known_map_t
             } else {
                 cs_pose_t hint = known->have_pose ? known->pose : *start;
                 if (!known->have_pose) rules.hint_radius_m = -1.0;
-                *km = cs_resume_known_map(known, hint, age_s, &rules, known->mode != CS_MODE_LOCALISING);
+                *km = cs_resume_known_map(known, hint, &rules, known->mode != CS_MODE_LOCALISING, true);
                 *start = hint;
                 L->start = "resume";
                 fprintf(stderr, "coneslam-node: resuming from %s, %.1f s old (mode %s, %u closures)\n", msg, age_s,
@@ -705,7 +706,7 @@ static int live_start_map(live_t *L, const cs_node_config_t *cfg, cs_known_map_t
             rules.hint_radius_m = -1.0;
             rules.hint_yaw_rad = 4.0;
         }
-        *km = cs_resume_known_map(known, hint, 0.0, &rules, cfg->start_map_keep_mapping);
+        *km = cs_resume_known_map(known, hint, &rules, cfg->start_map_keep_mapping, false);
         *start = hint;
         L->start = "map";
     }

@@ -243,10 +243,11 @@ static void backend_json(FILE *s, const cs_slam_t *slam) {
     fprintf(s,
             "  \"reloc\": {\"loaded\": %s, \"found\": %s, \"failed\": %s, \"known_cones\": %u, \"frames\": %u, "
             "\"searches\": %u, \"rejected\": %u, \"local_cones\": %u, \"matches\": %u, \"rival_matches\": %u, "
-            "\"rms_m\": %.9g, \"travel_m\": %.9g, \"stamp_us\": %lld, \"work\": %llu},\n",
+            "\"rms_m\": %.9g, \"travel_m\": %.9g, \"gap_s\": %.9g, \"stamp_us\": %lld, \"work\": %llu},\n",
             b.reloc_loaded ? "true" : "false", b.reloc_found ? "true" : "false", b.reloc_failed ? "true" : "false",
             b.reloc_known_cones, b.reloc_frames, b.reloc_searches, b.reloc_rejected, b.reloc_local_cones,
-            b.reloc_matches, b.reloc_rival_matches, b.reloc_rms_m, b.reloc_travel_m, (long long)b.reloc_stamp_us,
+            b.reloc_matches, b.reloc_rival_matches, b.reloc_rms_m, b.reloc_travel_m, b.reloc_gap_s,
+            (long long)b.reloc_stamp_us,
             (unsigned long long)b.reloc_work);
 #endif
 }

@@ -222,16 +222,20 @@ cs_resume_t cs_checkpoint_read(const char *path, bool set_aside, char *buf, size
     return CS_RESUME_BAD;
 }
 
-cs_known_map_t cs_resume_known_map(const cs_mapfile_t *m, cs_pose_t hint, double age_s, const cs_resume_rules_t *rules,
-                                   bool keep_mapping) {
+cs_known_map_t cs_resume_known_map(const cs_mapfile_t *m, cs_pose_t hint, const cs_resume_rules_t *rules,
+                                   bool keep_mapping, bool resume) {
     const double pi = 3.14159265358979323846;
-    double age = age_s > 0.0 ? age_s : 0.0;
-    double radius = rules->hint_radius_m < 0.0 ? -1.0 : rules->hint_radius_m + age * rules->max_speed_mps;
-    double yaw = rules->hint_yaw_rad + age * rules->max_yaw_rate_radps;
-    if (yaw > pi) {
-        yaw = pi;
+    double radius = rules->hint_radius_m < 0.0 ? -1.0 : rules->hint_radius_m;
+    double yaw = rules->hint_yaw_rad < pi ? rules->hint_yaw_rad : pi;
+    cs_known_map_t k = cs_mapfile_known_map(m, hint, radius, yaw, keep_mapping);
+    if (resume && m->have_pose && m->stamp_us > 0) {
+        k.hint_stamp_us = m->stamp_us;
+        k.hint_max_speed_mps = rules->max_speed_mps;
+        k.hint_max_accel_mps2 = rules->max_accel_mps2;
+        k.hint_max_yaw_rate_radps = rules->max_yaw_rate_radps;
+        k.hint_max_yaw_accel_radps2 = rules->max_yaw_accel_radps2;
     }
-    return cs_mapfile_known_map(m, hint, radius, yaw, keep_mapping);
+    return k;
 }
 
 cs_status_t cs_persist_load_map(cs_slam_t *slam, const cs_known_map_t *map) {

@@ -95,17 +95,22 @@ typedef enum {
 cs_resume_t cs_checkpoint_read(const char *path, bool set_aside, char *buf, size_t cap, cs_mapfile_t *out, char *msg,
                                size_t msg_len);
 
-/* How a known map becomes the core's start (cs_known_map_t): the hint is the file's pose (or the
- * caller's), searched within hint_radius_m + age_s x max_speed_mps and hint_yaw_rad + age_s x
- * max_yaw_rate_radps (a negative hint_radius_m: anywhere). */
+/* How a checkpoint becomes the core's start (cs_known_map_t): the hint is the file's pose (or the
+ * caller's), searched within hint_radius_m and hint_yaw_rad (a negative hint_radius_m: anywhere) once the
+ * core has moved it on over the restart's gap, from the file's stamp to the first odometry sample, and
+ * widened the window by what the gap may hide: the speed's change (max_accel_mps2, at most
+ * max_speed_mps over the gap) and the yaw rate's (max_yaw_accel_radps2, at most max_yaw_rate_radps);
+ * see cs_known_map_t. */
 typedef struct {
     double hint_radius_m, hint_yaw_rad;
-    double max_speed_mps, max_yaw_rate_radps;
+    double max_speed_mps, max_yaw_rate_radps, max_accel_mps2, max_yaw_accel_radps2;
 } cs_resume_rules_t;
 
-/* The known map over m's cones (pointers into m) for a car at hint, age_s after the file's stamp. */
-cs_known_map_t cs_resume_known_map(const cs_mapfile_t *m, cs_pose_t hint, double age_s, const cs_resume_rules_t *rules,
-                                   bool keep_mapping);
+/* The known map over m's cones (pointers into m) for a car at hint. resume: the hint held at the file's
+ * stamp and the car drove on (a restart's gap, judged by the core); a file without a pose has no gap
+ * (the hint is the caller's). Not a resume (a start map): the hint holds at the first odometry sample. */
+cs_known_map_t cs_resume_known_map(const cs_mapfile_t *m, cs_pose_t hint, const cs_resume_rules_t *rules,
+                                   bool keep_mapping, bool resume);
 
 /* --save-map: the map file of slam at stamp_us, written atomically to path. *n_cones and *n_bytes
  * receive what was written. Uses static buffers: call from one thread, at the end of a run. */

@@ -360,9 +360,17 @@ def test_power_cut_every_restart_resumes_and_no_cone_is_lost(power_cuts: dict) -
 # refused by the rival rule until a corner (found 1.7 s after the restart, excess 3.1-6.3 m over the
 # window), one with the car standing after the run's end (7 matched, rival 6, never found), and MAPPING
 # and CLOSING checkpoints (the map of an unclosed lap), as the lap-1 moment below: excess 3-26 m.
-@pytest.mark.xfail(strict=True, reason="re-localised in most restarts, but MAPPING/CLOSING checkpoints and straights "
-                                       "not within 1 s: MEASURED 7/20 and 5/20 within 0.3 m (before 0/19, 1/20; see "
-                                       "the comments above)")
+# MEASURED (the hint moved on over the gap, cs_known_map_t.hint_stamp_us: the checkpoint's pose carried
+# at the first odometry sample's speed and yaw rate, the window widened by 12 m/s^2 and 3 rad/s^2 over
+# the gap instead of 30 m/s and 2 rad/s; two runs): 20 of 20 resumed, 0 cones lost, 20 localised, 14/20
+# resp. 10/20 within 0.3 m. Every LOCALISING checkpoint within (7/7, 6/6: straights too, the narrow window
+# leaves the rival one cone-spacing on outside), CLOSING 4/4 resp. 3/5; MAPPING 3/10 resp. 1/10: the
+# map of the lap so far holds 4-5 of the cones in view (the rest are ahead, unmapped), fewer than
+# reloc_direct_min_matches, so the pose is found only when the car returns to mapped ground (120-600 m
+# later) and meanwhile dead-reckons from the moved hint (0.4-0.6 m off at the restart, excess 0.6-11 m).
+@pytest.mark.xfail(strict=True, reason="every LOCALISING restart within 1 s and 0.3 m, but MAPPING checkpoints (a "
+                                       "partial map: 4-5 mapped cones in view) not: MEASURED 14/20 and 10/20 within "
+                                       "0.3 m (before 7/20, 5/20; see the comments above)")
 def test_power_cut_pose_recovered_within_a_second(power_cuts: dict) -> None:
     resumed = [r for r in power_cuts["rows"] if r.get("resumed")]
     assert resumed and all(r["localised"] and r["excess_m"] <= POSE_BAR_M for r in resumed), power_cuts["report"]
@@ -593,10 +601,13 @@ def test_resume_at_a_chosen_moment_keeps_every_cone(moments: dict, moment: str) 
 # 22.8 m as before: the fused cones' chi^2 on this map is 100-250 against a bound of 36-39 at the pose the
 # search fits (the map of a lap not closed carries the filter's drift, which its covariances do not), and
 # on its first frames a rival 6-7 of 7.
+# MEASURED (the hint moved on over the gap): lap 2 gaps 0.5 / 1 s found on the first search, excess 0.020 /
+# 0.010 m; lap 1 (MAPPING) gap 0.5 s: excess 0.023 m (the moved hint dead-reckons within 0.45 m; the pose
+# found after 217 m), gap 1 s: 1.05 m (found after 247 m): 4 mapped cones in view of 6 needed.
 @pytest.mark.parametrize("moment", [
     pytest.param("lap1_mapping", marks=pytest.mark.xfail(
         strict=True, reason="a MAPPING checkpoint is not re-found within 1 s of driving after a gap (MEASURED: "
-                            "gap 0.5 s found after 521 m, 1 s never; excess 10.4 / 22.8 m; see the comment above)")),
+                            "gap 0.5 s excess 0.023 m, found after 217 m; 1 s excess 1.05 m; see the comment above)")),
     "lap2_localising"])
 def test_resume_at_a_chosen_moment_recovers_the_pose(moments: dict, moment: str) -> None:
     m = moments[moment]

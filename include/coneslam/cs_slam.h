@@ -110,6 +110,16 @@ typedef struct {
     double hint_radius_m;                /* ... within this distance (< 0: anywhere on the map) */
     double hint_yaw_rad;                 /* ... and this heading error (>= pi: any heading) */
     bool keep_mapping;                   /* map cones beyond the known ones (else localise only) */
+    /* A resume after a gap (a checkpoint's pose, the car driving on meanwhile): the time the hint held
+     * (0: at the first odometry sample, no gap). Later, the core moves the hint on to its first odometry
+     * sample at that sample's speed and yaw rate, and widens the window over the gap dt by
+     * min(hint_max_accel_mps2 dt^2 / 2, hint_max_speed_mps dt) + 5 % of the distance moved, and the
+     * heading's by min(hint_max_yaw_accel_radps2 dt^2 / 2, hint_max_yaw_rate_radps dt). */
+    cs_time_us_t hint_stamp_us;
+    double hint_max_speed_mps;
+    double hint_max_accel_mps2;
+    double hint_max_yaw_rate_radps;
+    double hint_max_yaw_accel_radps2;
 } cs_known_map_t;
 
 /* After cs_slam_init and before the first frame: take map as the fixed map and localise on it. The
@@ -123,13 +133,16 @@ typedef struct {
  * In detail (docs/backend.md, "Known maps and re-localisation"):
  * - The map and calibration are copied; nothing is kept of the caller's buffers. Nothing changes unless
  *   every check passes. CS_E_ARG also for n_cones == 0, a variance < 0 or |cov_xy| > sqrt(xx yy), a
- *   heading window < 0, a calibration sigma < 0; CS_E_STATE also for a state not initialised or a map
+ *   heading window < 0, a calibration sigma < 0, a gap bound (hint_max_*) < 0 or not finite, a
+ *   hint_stamp_us < 0; CS_E_STATE also for a state not initialised or a map
  *   already loaded. Odometry before the load is fine (a given calibration replaces what it taught).
  * - Ids: a cone keeps its id when its slot (id % CS_MAX_LANDMARKS) is one of the filter's and no earlier
  *   cone of the list has it; the others get new ids. Variances are floored at (2 cm)^2. n_obs and
  *   confirmed are informational: every loaded cone is confirmed and fixed.
- * - pose_hint is the car's pose at the first frame. hint_radius_m == 0 and hint_yaw_rad == 0: the pose is
- *   given; the filter starts there, certain, localising from the first frame. Otherwise frames are held
+ * - pose_hint is the car's pose at the first odometry sample (or, with hint_stamp_us, at that time; see
+ *   above: the window is then judged at the first frame). hint_radius_m == 0 and hint_yaw_rad == 0 (after
+ *   the gap's widening): the pose is given; the filter starts there, certain, localising from the first
+ *   frame. Otherwise frames are held
  *   (not fused, nothing mapped) until the search finds the pose; reloc_failed reports a search that has
  *   not found it within params.reloc_max_travel_m / reloc_max_time_s.
  * - keep_mapping false: localisation only, no cone is added. true: the known cones stay fixed, and cones

@@ -223,6 +223,7 @@ typedef struct {
     uint32_t reloc_rival_matches; /* ... and by the best rival pose (1.5 m or 0.2 rad away) of the last search */
     double reloc_rms_m;           /* residual of the matched cones after the accepted fit */
     double reloc_travel_m;        /* driving from the first frame to the pose's discovery (or so far) */
+    double reloc_gap_s;           /* a resume's gap: the time the hint was moved on over (cs_known_map_t) */
     cs_time_us_t reloc_stamp_us;  /* frame at which the pose was found (0: not yet) */
     uint64_t reloc_work;          /* work units the searches spent (one a vote's pair test) */
 } cs_backend_status_t;

@@ -36,6 +36,7 @@
 #include "cs_grid.h"
 #include "cs_math.h"
 #include "cs_motion.h"
+#include "cs_sync.h"
 
 #define CELL_M 0.5
 #define CELL_LIMIT 32000 /* cells from the map's centre: +-16 km */
@@ -57,6 +58,9 @@
 #define MIN_VOTES 3u
 #define PI 3.14159265358979323846
 #define UNKNOWN_SIGMA_M 1e3 /* the pose's sigma while it is unknown (radius < 0) */
+/* A resume's gap that widens a given pose's window by no more than this leaves the pose given. */
+#define GAP_GIVEN_M 0.1
+#define GAP_GIVEN_RAD 0.05
 
 static bool finite(double v) {
     return v == v && v - v == 0.0;
@@ -113,6 +117,16 @@ static cs_status_t validate(const cs_slam_t *slam, const cs_known_map_t *map) {
     const cs_pose_t *h = &map->pose_hint;
     if (!finite(h->x_m) || !finite(h->y_m) || !finite(h->yaw_rad) || !finite(map->hint_radius_m) ||
         !finite(map->hint_yaw_rad) || map->hint_yaw_rad < 0.0) {
+        return CS_E_ARG;
+    }
+    const double gap[4] = {map->hint_max_speed_mps, map->hint_max_accel_mps2, map->hint_max_yaw_rate_radps,
+                           map->hint_max_yaw_accel_radps2};
+    for (int i = 0; i < 4; i++) {
+        if (!finite(gap[i]) || gap[i] < 0.0) {
+            return CS_E_ARG;
+        }
+    }
+    if (map->hint_stamp_us < 0) {
         return CS_E_ARG;
     }
     if (map->calibration != NULL && !calib_ok(map->calibration)) {
@@ -259,6 +273,20 @@ static void hint_estimate(cs_slam_t *slam) {
     slam->estimate.cov[2][2] = sy * sy;
 }
 
+/* The hint is informative enough for the direct search (params.reloc_direct_*). */
+static void set_direct(cs_slam_t *slam) {
+    cs_reloc_t *r = &slam->reloc;
+    r->direct = r->hint_radius_m >= 0.0 && r->hint_radius_m <= slam->params.reloc_direct_radius_m &&
+                r->hint_yaw_rad <= slam->params.reloc_direct_yaw_rad;
+}
+
+/* The pose is the hint: no search, the filter localises from this frame on. */
+static void given(cs_slam_t *slam) {
+    slam->reloc.phase = CS_RELOC_OFF;
+    slam->be.status.mode = CS_MODE_LOCALISING;
+    slam->be.status.reloc_found = true;
+}
+
 cs_status_t cs_reloc_load(cs_slam_t *slam, const cs_known_map_t *map) {
     cs_reloc_t *r = &slam->reloc;
     if (r->loaded || slam->counters.frames_accepted > 0 || slam->sync.have_frame) {
@@ -285,11 +313,16 @@ cs_status_t cs_reloc_load(cs_slam_t *slam, const cs_known_map_t *map) {
     r->hint.yaw_rad = cs_wrap_pi(r->hint.yaw_rad);
     r->hint_radius_m = map->hint_radius_m;
     r->hint_yaw_rad = map->hint_yaw_rad;
+    r->hint_stamp_us = map->hint_stamp_us;
+    r->hint_max_speed_mps = map->hint_max_speed_mps;
+    r->hint_max_accel_mps2 = map->hint_max_accel_mps2;
+    r->hint_max_yaw_rate_radps = map->hint_max_yaw_rate_radps;
+    r->hint_max_yaw_accel_radps2 = map->hint_max_yaw_accel_radps2;
+    r->hint_gap_s = 0.0;
     /* A given start pose with a radius, or a resume within about a second of its checkpoint (the node's
      * radius grows by resume_max_speed_mps per second of age): the direct search (see "The direct search"
      * below). Wider, or no hint (global localisation): the placed-local-map search. */
-    r->direct = r->hint_radius_m >= 0.0 && r->hint_radius_m <= slam->params.reloc_direct_radius_m &&
-                r->hint_yaw_rad <= slam->params.reloc_direct_yaw_rad;
+    set_direct(slam);
     r->odo.x_m = r->odo.y_m = r->odo.yaw_rad = 0.0;
     r->travel_m = 0.0;
     r->have_first = false;
@@ -324,17 +357,62 @@ cs_status_t cs_reloc_load(cs_slam_t *slam, const cs_known_map_t *map) {
     be->recording = false;
     be->status.reloc_loaded = true;
     be->status.reloc_known_cones = cs_slam_map_count(slam);
-    if (r->hint_radius_m == 0.0 && r->hint_yaw_rad == 0.0) {
+    if (r->hint_radius_m == 0.0 && r->hint_yaw_rad == 0.0 && r->hint_stamp_us == 0) {
         /* The pose is given (a start at the track's start pose): localise from the first frame. */
-        r->phase = CS_RELOC_OFF;
-        be->status.mode = CS_MODE_LOCALISING;
-        be->status.reloc_found = true;
+        given(slam);
     } else {
+        /* (with a gap, cs_reloc_first_frame judges the window once the gap is known) */
         r->phase = CS_RELOC_GATHER;
         be->status.mode = CS_MODE_RELOCALISING;
         hint_estimate(slam);
     }
     return CS_OK;
+}
+
+/* The first frame of a resume after a gap (hint_stamp_us): the hint moved on over the gap, from its
+ * stamp to the first odometry sample, at that sample's speed and yaw rate (a car that kept driving
+ * through the restart), its window widened by what the gap may hide (the speed's change, bounded by
+ * the acceleration or the top speed, and 5 % of the distance for the speed's error; the yaw rate's
+ * change, bounded by the yaw acceleration or the top yaw rate). Then the widened window decides, as a load without a gap does: a given pose, the direct
+ * search or the wider one. */
+void cs_reloc_first_frame(cs_slam_t *slam) {
+    cs_reloc_t *r = &slam->reloc;
+    const cs_sync_t *sy = &slam->sync;
+    if (r->have_first || r->hint_stamp_us == 0 || r->phase == CS_RELOC_OFF) {
+        return;
+    }
+    double dt = sy->have_base && sy->base_us > r->hint_stamp_us ? (double)(sy->base_us - r->hint_stamp_us) * 1e-6
+                                                                 : 0.0;
+    if (dt > 0.0) {
+        double v, rate;
+        cs_sync_controls(sy, sy->base_us, &v, &rate);
+        cs_motion_t m;
+        cs_motion_arc(v, rate, dt, &m);
+        r->hint = cs_pose_apply(r->hint, &m);
+        double by_accel = 0.5 * r->hint_max_accel_mps2 * dt * dt, by_speed = r->hint_max_speed_mps * dt;
+        double grow = (by_accel < by_speed ? by_accel : by_speed) + 0.05 * fabs(v * dt);
+        double yaw_by_accel = 0.5 * r->hint_max_yaw_accel_radps2 * dt * dt, yaw_by_rate = r->hint_max_yaw_rate_radps * dt;
+        double grow_yaw = yaw_by_accel < yaw_by_rate ? yaw_by_accel : yaw_by_rate;
+        bool given_pose = r->hint_radius_m == 0.0 && r->hint_yaw_rad == 0.0;
+        if (!given_pose || grow > GAP_GIVEN_M || grow_yaw > GAP_GIVEN_RAD) {
+            /* (a gap within a sample or two of a given pose leaves it given) */
+            r->hint_radius_m += r->hint_radius_m >= 0.0 ? grow : 0.0;
+            r->hint_yaw_rad += grow_yaw;
+            r->hint_yaw_rad = r->hint_yaw_rad < PI ? r->hint_yaw_rad : PI;
+        }
+        r->hint_gap_s = dt;
+        slam->be.status.reloc_gap_s = dt;
+    }
+    set_direct(slam);
+    if (r->hint_radius_m == 0.0 && r->hint_yaw_rad == 0.0) {
+        cs_pose_estimate_t est;
+        memset(&est, 0, sizeof est);
+        est.pose = r->hint;
+        adopt(slam, &est);
+        given(slam);
+    } else {
+        hint_estimate(slam);
+    }
 }
 
 /* ---- the local map -------------------------------------------------------------------------------- */

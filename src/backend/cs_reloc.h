@@ -16,6 +16,9 @@ cs_status_t cs_reloc_load(cs_slam_t *slam, const cs_known_map_t *map);
 /* True while the pose on a loaded map is being searched for: the frame goes to cs_reloc_frame, not to
  * the filter and the back-end. */
 bool cs_reloc_holding(const cs_slam_t *slam);
+/* Before the first frame is synchronised (the sync's first odometry sample still at its base): a resume's
+ * hint moved on over its gap, and its window judged (see cs_known_map_t.hint_stamp_us). */
+void cs_reloc_first_frame(cs_slam_t *slam);
 void cs_reloc_frame(cs_slam_t *slam, cs_time_us_t stamp_us, const cs_motion_t *motion, const cs_obs_t *obs,
                     uint32_t n_obs);
 
