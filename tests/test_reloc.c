@@ -590,7 +590,7 @@ static void resume_gap_moves_the_hint(void) {
         cs_pose_t ck = track_pose(&g_track, s0 - speed * gap_s), truth = track_pose(&g_track, s0);
         CS_REQUIRE_EQ_INT(cs_slam_init(&g_slam, algo, &p, ck, 5), CS_OK);
         uint32_t n = known_map(&g_track, 0.03, 11, g_known);
-        cs_known_map_t m = map_of(g_known, n, ck, 0.0, 0.0); /* the node's defaults: the checkpoint's pose */
+        cs_known_map_t m = map_of(g_known, n, ck, 0.0, 0.0);            /* the node's defaults: the checkpoint's pose */
         m.hint_stamp_us = 1000000 - (cs_time_us_t)llround(gap_s * 1e6); /* drive() starts at 1 s */
         m.hint_max_speed_mps = 30.0;
         m.hint_max_accel_mps2 = 12.0;
@@ -1210,7 +1210,8 @@ static void no_heap(void) {
 
 CS_TEST_MAIN(CS_CASE(bad_arguments), CS_CASE(ids_and_calibration_kept), CS_CASE(skidpad_start_at_hint),
              CS_CASE(accel_start_at_hint), CS_CASE(small_window_first_frames), CS_CASE(global_search_finds_pose),
-             CS_CASE(offset_hint_found), CS_CASE(resume_gap_moves_the_hint), CS_CASE(global_search_sweep), CS_CASE(camera_noise_hint_found),
-             CS_CASE(direct_search_wrong_map_refused), CS_CASE(other_track_not_found), CS_CASE(similar_track_sweep),
-             CS_CASE(symmetric_track_ambiguous), CS_CASE(skidpad_needs_hint_without_colour),
-             CS_CASE(keep_mapping_maps_beyond), CS_CASE(deterministic), CS_CASE(no_heap))
+             CS_CASE(offset_hint_found), CS_CASE(resume_gap_moves_the_hint), CS_CASE(global_search_sweep),
+             CS_CASE(camera_noise_hint_found), CS_CASE(direct_search_wrong_map_refused), CS_CASE(other_track_not_found),
+             CS_CASE(similar_track_sweep), CS_CASE(symmetric_track_ambiguous),
+             CS_CASE(skidpad_needs_hint_without_colour), CS_CASE(keep_mapping_maps_beyond), CS_CASE(deterministic),
+             CS_CASE(no_heap))

@@ -67,19 +67,19 @@ typedef struct {
     bool mlock;               /* mlockall(MCL_CURRENT | MCL_FUTURE) at start */
 
     /* --- [persist]: map files, known-map start, checkpoints, resume (docs/persistence.md) --- */
-    char save_map[256];               /* write the map file here at the end of a run ("" = off) */
-    char start_map[256];              /* start on this known map: a map file or a track CSV ("" = off) */
-    bool start_map_keep_mapping;      /* on a known map, map cones beyond the known ones */
-    double start_map_cone_var_m2;     /* variance given to a track CSV's cones (they carry none) */
-    double start_map_hint_radius_m;   /* the car is within this of the map's start pose (0: there; < 0: anywhere) */
-    double start_map_hint_yaw_rad;    /* ... and its heading within this (>= pi: any) */
-    bool checkpoint;                  /* live: checkpoint into checkpoint_dir and resume from it at start */
-    char checkpoint_dir[256];         /* where checkpoint.map lives */
-    double checkpoint_period_s;       /* a checkpoint this often (by frame stamp), and at every closure */
-    double resume_max_age_s;          /* a checkpoint older than this is not resumed (0: never resume) */
-    double resume_max_speed_mps;      /* a resume's window grows over the gap by at most this x gap ... */
-    double resume_max_accel_mps2;     /* ... and by at most this x gap^2 / 2 (the speed's change) */
-    double resume_max_yaw_rate_radps; /* a resume's heading window grows by at most this x gap ... */
+    char save_map[256];                 /* write the map file here at the end of a run ("" = off) */
+    char start_map[256];                /* start on this known map: a map file or a track CSV ("" = off) */
+    bool start_map_keep_mapping;        /* on a known map, map cones beyond the known ones */
+    double start_map_cone_var_m2;       /* variance given to a track CSV's cones (they carry none) */
+    double start_map_hint_radius_m;     /* the car is within this of the map's start pose (0: there; < 0: anywhere) */
+    double start_map_hint_yaw_rad;      /* ... and its heading within this (>= pi: any) */
+    bool checkpoint;                    /* live: checkpoint into checkpoint_dir and resume from it at start */
+    char checkpoint_dir[256];           /* where checkpoint.map lives */
+    double checkpoint_period_s;         /* a checkpoint this often (by frame stamp), and at every closure */
+    double resume_max_age_s;            /* a checkpoint older than this is not resumed (0: never resume) */
+    double resume_max_speed_mps;        /* a resume's window grows over the gap by at most this x gap ... */
+    double resume_max_accel_mps2;       /* ... and by at most this x gap^2 / 2 (the speed's change) */
+    double resume_max_yaw_rate_radps;   /* a resume's heading window grows by at most this x gap ... */
     double resume_max_yaw_accel_radps2; /* ... and by at most this x gap^2 / 2 (the yaw rate's change) */
 } cs_node_config_t;
 

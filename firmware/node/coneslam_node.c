@@ -508,9 +508,9 @@ static bool choose_start(const args_t *a, const cs_node_config_t *cfg, const cs_
     memset(s, 0, sizeof *s);
     s->start = replay->have_start ? replay->start : (cs_pose_t){0.0, 0.0, 0.0};
     s->hint = s->start;
-    s->rules = (cs_resume_rules_t){cfg->start_map_hint_radius_m, cfg->start_map_hint_yaw_rad, cfg->resume_max_speed_mps,
-                                   cfg->resume_max_yaw_rate_radps, cfg->resume_max_accel_mps2,
-                                   cfg->resume_max_yaw_accel_radps2};
+    s->rules = (cs_resume_rules_t){cfg->start_map_hint_radius_m, cfg->start_map_hint_yaw_rad,
+                                   cfg->resume_max_speed_mps,    cfg->resume_max_yaw_rate_radps,
+                                   cfg->resume_max_accel_mps2,   cfg->resume_max_yaw_accel_radps2};
     pi->start = "none";
     pi->load_status = 1;
     pi->save_map = cfg->save_map[0] ? cfg->save_map : NULL;

@@ -656,9 +656,9 @@ static void live_cycle_timing(live_t *L, int64_t cycle_start, int64_t period_us)
  * an empty map. An unusable checkpoint is set aside and reported (PERSIST), and the node starts clean;
  * an unusable start_map is an error (exit 2: the operator asked for it). Fills *km when there is a map. */
 static int live_start_map(live_t *L, const cs_node_config_t *cfg, cs_known_map_t *km, cs_pose_t *start) {
-    cs_resume_rules_t rules = {cfg->start_map_hint_radius_m, cfg->start_map_hint_yaw_rad, cfg->resume_max_speed_mps,
-                               cfg->resume_max_yaw_rate_radps, cfg->resume_max_accel_mps2,
-                                   cfg->resume_max_yaw_accel_radps2};
+    cs_resume_rules_t rules = {cfg->start_map_hint_radius_m, cfg->start_map_hint_yaw_rad,
+                               cfg->resume_max_speed_mps,    cfg->resume_max_yaw_rate_radps,
+                               cfg->resume_max_accel_mps2,   cfg->resume_max_yaw_accel_radps2};
     cs_mapfile_t *known = &L->node->known;
     L->start = "none";
     L->load_status = 1;

@@ -247,8 +247,7 @@ static void backend_json(FILE *s, const cs_slam_t *slam) {
             b.reloc_loaded ? "true" : "false", b.reloc_found ? "true" : "false", b.reloc_failed ? "true" : "false",
             b.reloc_known_cones, b.reloc_frames, b.reloc_searches, b.reloc_rejected, b.reloc_local_cones,
             b.reloc_matches, b.reloc_rival_matches, b.reloc_rms_m, b.reloc_travel_m, b.reloc_gap_s,
-            (long long)b.reloc_stamp_us,
-            (unsigned long long)b.reloc_work);
+            (long long)b.reloc_stamp_us, (unsigned long long)b.reloc_work);
 #endif
 }
 

@@ -442,9 +442,9 @@ typedef struct {
     cs_reloc_phase_t phase;
     bool loaded;
     cs_pose_t hint;
-    double hint_radius_m; /* < 0: anywhere */
-    double hint_yaw_rad;  /* >= pi: any heading */
-    bool direct;          /* the hint is informative (params.reloc_direct_*): the direct search */
+    double hint_radius_m;       /* < 0: anywhere */
+    double hint_yaw_rad;        /* >= pi: any heading */
+    bool direct;                /* the hint is informative (params.reloc_direct_*): the direct search */
     cs_time_us_t hint_stamp_us; /* the gap's start (cs_known_map_t), 0: none; moved on at the first frame */
     double hint_max_speed_mps, hint_max_accel_mps2, hint_max_yaw_rate_radps, hint_max_yaw_accel_radps2;
     double hint_gap_s; /* the gap the hint was moved over (reported) */

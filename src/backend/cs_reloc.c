@@ -381,8 +381,7 @@ void cs_reloc_first_frame(cs_slam_t *slam) {
     if (r->have_first || r->hint_stamp_us == 0 || r->phase == CS_RELOC_OFF) {
         return;
     }
-    double dt = sy->have_base && sy->base_us > r->hint_stamp_us ? (double)(sy->base_us - r->hint_stamp_us) * 1e-6
-                                                                 : 0.0;
+    double dt = sy->have_base && sy->base_us > r->hint_stamp_us ? (double)(sy->base_us - r->hint_stamp_us) * 1e-6 : 0.0;
     if (dt > 0.0) {
         double v, rate;
         cs_sync_controls(sy, sy->base_us, &v, &rate);
@@ -391,7 +390,8 @@ void cs_reloc_first_frame(cs_slam_t *slam) {
         r->hint = cs_pose_apply(r->hint, &m);
         double by_accel = 0.5 * r->hint_max_accel_mps2 * dt * dt, by_speed = r->hint_max_speed_mps * dt;
         double grow = (by_accel < by_speed ? by_accel : by_speed) + 0.05 * fabs(v * dt);
-        double yaw_by_accel = 0.5 * r->hint_max_yaw_accel_radps2 * dt * dt, yaw_by_rate = r->hint_max_yaw_rate_radps * dt;
+        double yaw_by_accel = 0.5 * r->hint_max_yaw_accel_radps2 * dt * dt,
+               yaw_by_rate = r->hint_max_yaw_rate_radps * dt;
         double grow_yaw = yaw_by_accel < yaw_by_rate ? yaw_by_accel : yaw_by_rate;
         bool given_pose = r->hint_radius_m == 0.0 && r->hint_yaw_rad == 0.0;
         if (!given_pose || grow > GAP_GIVEN_M || grow_yaw > GAP_GIVEN_RAD) {
