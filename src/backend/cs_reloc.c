@@ -287,6 +287,25 @@ static void given(cs_slam_t *slam) {
     slam->be.status.reloc_found = true;
 }
 
+/* The hint and its window as the map gives them, and the search that goes with it: a given start pose
+ * with a radius, or a resume within about two seconds of its checkpoint, the direct search (see "The
+ * direct search" below); wider, or no hint (global localisation), the placed-local-map search. A
+ * resume's gap widens the window at the first frame (cs_reloc_first_frame), which decides again. */
+static void set_hint(cs_slam_t *slam, const cs_known_map_t *map) {
+    cs_reloc_t *r = &slam->reloc;
+    r->hint = map->pose_hint;
+    r->hint.yaw_rad = cs_wrap_pi(r->hint.yaw_rad);
+    r->hint_radius_m = map->hint_radius_m;
+    r->hint_yaw_rad = map->hint_yaw_rad;
+    r->hint_stamp_us = map->hint_stamp_us;
+    r->hint_max_speed_mps = map->hint_max_speed_mps;
+    r->hint_max_accel_mps2 = map->hint_max_accel_mps2;
+    r->hint_max_yaw_rate_radps = map->hint_max_yaw_rate_radps;
+    r->hint_max_yaw_accel_radps2 = map->hint_max_yaw_accel_radps2;
+    r->hint_gap_s = 0.0;
+    set_direct(slam);
+}
+
 cs_status_t cs_reloc_load(cs_slam_t *slam, const cs_known_map_t *map) {
     cs_reloc_t *r = &slam->reloc;
     if (r->loaded || slam->counters.frames_accepted > 0 || slam->sync.have_frame) {
@@ -309,20 +328,7 @@ cs_status_t cs_reloc_load(cs_slam_t *slam, const cs_known_map_t *map) {
     r->ref_y_m = sy / (double)n;
     assign_slots(slam, n);
     claim_slots(slam, n);
-    r->hint = map->pose_hint;
-    r->hint.yaw_rad = cs_wrap_pi(r->hint.yaw_rad);
-    r->hint_radius_m = map->hint_radius_m;
-    r->hint_yaw_rad = map->hint_yaw_rad;
-    r->hint_stamp_us = map->hint_stamp_us;
-    r->hint_max_speed_mps = map->hint_max_speed_mps;
-    r->hint_max_accel_mps2 = map->hint_max_accel_mps2;
-    r->hint_max_yaw_rate_radps = map->hint_max_yaw_rate_radps;
-    r->hint_max_yaw_accel_radps2 = map->hint_max_yaw_accel_radps2;
-    r->hint_gap_s = 0.0;
-    /* A given start pose with a radius, or a resume within about a second of its checkpoint (the node's
-     * radius grows by resume_max_speed_mps per second of age): the direct search (see "The direct search"
-     * below). Wider, or no hint (global localisation): the placed-local-map search. */
-    set_direct(slam);
+    set_hint(slam, map);
     r->odo.x_m = r->odo.y_m = r->odo.yaw_rad = 0.0;
     r->travel_m = 0.0;
     r->have_first = false;
