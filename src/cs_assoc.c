@@ -1,6 +1,7 @@
 #include "cs_assoc.h"
 
 #include <math.h>
+#include <string.h>
 
 #include "cs_grid.h"
 #include "cs_math.h"
@@ -42,10 +43,6 @@ uint32_t cs_obs_prepare(const cs_params_t *p, const cs_frame_t *frame, cs_obs_t 
     return n;
 }
 
-bool cs_tag_compatible(cs_tag_t obs_tag, cs_tag_t lm_tag) {
-    return obs_tag == CS_TAG_UNKNOWN || lm_tag == CS_TAG_UNKNOWN || obs_tag == lm_tag;
-}
-
 uint32_t cs_claim_unique(uint32_t *pair, const double *d2, uint32_t i, uint32_t n) {
     for (uint32_t k = 0; k < i && pair[i] != CS_SLOT_NONE; k++) {
         if (pair[k] == pair[i]) {
@@ -58,48 +55,6 @@ uint32_t cs_claim_unique(uint32_t *pair, const double *d2, uint32_t i, uint32_t 
         }
     }
     return pair[i] != CS_SLOT_NONE ? n + 1u : n;
-}
-
-cs_tag_t cs_lm_tag(const cs_lm_t *lm) {
-    uint8_t best = 0;
-    cs_tag_t tag = CS_TAG_UNKNOWN;
-    for (int i = 0; i < 4; i++) {
-        if (lm->votes[i] > best) {
-            best = lm->votes[i];
-            tag = (cs_tag_t)(i + 1);
-        }
-    }
-    return tag;
-}
-
-bool cs_obs_predict(const cs_pose_t *pose, double mx_m, double my_m, double *range_m, double *bearing_rad,
-                    double hx[2][3], double hm[2][2]) {
-    double dx = mx_m - pose->x_m, dy = my_m - pose->y_m;
-    double q = dx * dx + dy * dy;
-    if (!(q > 1e-12)) {
-        return false;
-    }
-    double r = cs_sqrt(q);
-    *range_m = r;
-    *bearing_rad = cs_wrap_pi(cs_atan2(dy, dx) - pose->yaw_rad);
-    hm[0][0] = dx / r;
-    hm[0][1] = dy / r;
-    hm[1][0] = -dy / q;
-    hm[1][1] = dx / q;
-    hx[0][0] = -hm[0][0];
-    hx[0][1] = -hm[0][1];
-    hx[0][2] = 0.0;
-    hx[1][0] = -hm[1][0];
-    hx[1][1] = -hm[1][1];
-    hx[1][2] = -1.0;
-    return true;
-}
-
-void cs_obs_noise(const cs_params_t *p, double range_m, double r[2][2]) {
-    (void)range_m;
-    r[0][0] = p->obs_sigma_range_m * p->obs_sigma_range_m;
-    r[1][1] = p->obs_sigma_bearing_rad * p->obs_sigma_bearing_rad;
-    r[0][1] = r[1][0] = 0.0;
 }
 
 bool cs_mahalanobis2(double s[2][2], const double nu[2], double *d2, double *log_det) {
@@ -129,19 +84,37 @@ static void sort_pairs(cs_assoc_pair_t *pairs, uint32_t n_pairs) {
     }
 }
 
-/* Whether an observation other than except holds slot (except: any index >= n_obs for none). */
-static bool slot_taken(const uint32_t *assign, uint32_t n_obs, uint32_t slot, uint32_t except) {
-    for (uint32_t o = 0; o < n_obs; o++) {
-        if (o != except && assign[o] == slot) {
+/* The slots the observations hold, one bit a slot: a test is one load where a scan of assign[] was
+ * n_obs compares per pair. A slot beyond the bitmap (none in a consistent state) falls back to the
+ * scan, so the answer never depends on the capacity. */
+#define TAKEN_WORDS ((CS_MAX_LANDMARKS + 63u) / 64u)
+typedef struct {
+    uint64_t bits[TAKEN_WORDS];
+    const uint32_t *assign;
+    uint32_t n_obs;
+} taken_t;
+
+static bool taken_has(const taken_t *t, uint32_t slot) {
+    if (slot < CS_MAX_LANDMARKS) {
+        return ((t->bits[slot >> 6] >> (slot & 63u)) & 1u) != 0u;
+    }
+    for (uint32_t o = 0; o < t->n_obs; o++) {
+        if (t->assign[o] == slot) {
             return true;
         }
     }
     return false;
 }
 
+static void taken_set(taken_t *t, uint32_t slot) {
+    if (slot < CS_MAX_LANDMARKS) {
+        t->bits[slot >> 6] |= (uint64_t)1u << (slot & 63u);
+    }
+}
+
 /* Greedy one-to-one matching in order of d2 within the gate; best_pair[k] is the index of the pair
  * that matched observation k. */
-static void match_greedy(const cs_params_t *p, const cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
+static void match_greedy(const cs_params_t *p, const cs_assoc_pair_t *pairs, uint32_t n_pairs, taken_t *taken,
                          uint32_t *assign, cs_obs_fate_t *fate, uint32_t *best_pair) {
     for (uint32_t i = 0; i < n_pairs; i++) {
         const cs_assoc_pair_t *pr = &pairs[i];
@@ -151,10 +124,11 @@ static void match_greedy(const cs_params_t *p, const cs_assoc_pair_t *pairs, uin
         if (assign[pr->obs] != CS_SLOT_NONE) {
             continue;
         }
-        if (slot_taken(assign, n_obs, pr->slot, UINT32_MAX)) {
+        if (taken_has(taken, pr->slot)) {
             continue;
         }
         assign[pr->obs] = pr->slot;
+        taken_set(taken, pr->slot);
         fate[pr->obs] = CS_OBS_MATCHED;
         best_pair[pr->obs] = i;
     }
@@ -164,7 +138,7 @@ static void match_greedy(const cs_params_t *p, const cs_assoc_pair_t *pairs, uin
  * as well (landmarks that other observations took are not rivals). Pairs are sorted, so each
  * observation's first rival in the list is its best one. */
 static void reject_ambiguous(const cs_params_t *p, const cs_assoc_pair_t *pairs, uint32_t n_pairs, uint32_t n_obs,
-                             const uint32_t *best_pair, uint32_t *assign, cs_obs_fate_t *fate) {
+                             const taken_t *taken, const uint32_t *best_pair, uint32_t *assign, cs_obs_fate_t *fate) {
     uint8_t checked[CS_MAX_CONES_PER_FRAME];
     for (uint32_t k = 0; k < n_obs; k++) {
         checked[k] = fate[k] != CS_OBS_MATCHED;
@@ -179,7 +153,7 @@ static void reject_ambiguous(const cs_params_t *p, const cs_assoc_pair_t *pairs,
             checked[k] = 1;
             continue;
         }
-        if (slot_taken(assign, n_obs, pr->slot, k)) {
+        if (taken_has(taken, pr->slot)) { /* by another observation: k's own slot is assign[k] */
             continue;
         }
         checked[k] = 1;
@@ -203,9 +177,13 @@ void cs_assoc_solve(const cs_params_t *p, const cs_obs_t *obs, cs_assoc_pair_t *
         fate[k] = (min_d2[k] >= p->new_landmark_chi2 && may_found) ? CS_OBS_NEW : CS_OBS_AMBIGUOUS;
     }
     uint32_t best_pair[CS_MAX_CONES_PER_FRAME];
-    match_greedy(p, pairs, n_pairs, n_obs, assign, fate, best_pair);
+    taken_t taken;
+    memset(taken.bits, 0, sizeof taken.bits);
+    taken.assign = assign;
+    taken.n_obs = n_obs;
+    match_greedy(p, pairs, n_pairs, &taken, assign, fate, best_pair);
     if (p->assoc_ambiguity_d2 > 0.0) {
-        reject_ambiguous(p, pairs, n_pairs, n_obs, best_pair, assign, fate);
+        reject_ambiguous(p, pairs, n_pairs, n_obs, &taken, best_pair, assign, fate);
     }
 }
 

@@ -6,6 +6,7 @@
 
 #include "coneslam/cs_params.h"
 #include "coneslam/cs_state.h"
+#include "cs_math.h"
 
 #define CS_MAX_PAIRS (CS_MAX_CONES_PER_FRAME * CS_MAX_CANDIDATES)
 
@@ -13,21 +14,64 @@
 /* Validates and converts a frame's cones; counts rejections. Returns how many were kept. */
 uint32_t cs_obs_prepare(const cs_params_t *p, const cs_frame_t *frame, cs_obs_t *out, cs_counters_t *counters);
 
-bool cs_tag_compatible(cs_tag_t obs_tag, cs_tag_t lm_tag);
+/* Whether a detection's colour fits a landmark's (unknown fits all). This, cs_lm_tag, cs_obs_predict and
+ * cs_obs_noise run for every candidate of every particle: inline here, the same arithmetic. */
+static inline bool cs_tag_compatible(cs_tag_t obs_tag, cs_tag_t lm_tag) {
+    return obs_tag == CS_TAG_UNKNOWN || lm_tag == CS_TAG_UNKNOWN || obs_tag == lm_tag;
+}
 
 /* One-to-one nearest matching, one claim at a time: entry i has just claimed target pair[i] at distance
  * d2[i] (CS_SLOT_NONE: no claim). An earlier entry holding the same target keeps it when at least as
  * close (i's claim is dropped), else loses it. n counts the entries before i that hold a target; returns
  * the count including i. */
 uint32_t cs_claim_unique(uint32_t *pair, const double *d2, uint32_t i, uint32_t n);
-cs_tag_t cs_lm_tag(const cs_lm_t *lm);
+
+/* A landmark's colour: its most voted (the first of equals), unknown without votes. */
+static inline cs_tag_t cs_lm_tag(const cs_lm_t *lm) {
+    uint8_t best = 0;
+    cs_tag_t tag = CS_TAG_UNKNOWN;
+    for (int i = 0; i < 4; i++) {
+        if (lm->votes[i] > best) {
+            best = lm->votes[i];
+            tag = (cs_tag_t)(i + 1);
+        }
+    }
+    return tag;
+}
 
 /* Predicted range/bearing of landmark (mx, my) from pose, and the Jacobians w.r.t. the pose (2x3)
  * and the landmark (2x2). False when the landmark sits on the pose (no bearing). */
-bool cs_obs_predict(const cs_pose_t *pose, double mx_m, double my_m, double *range_m, double *bearing_rad,
-                    double hx[2][3], double hm[2][2]);
+static inline bool cs_obs_predict(const cs_pose_t *pose, double mx_m, double my_m, double *range_m, double *bearing_rad,
+                                  double hx[2][3], double hm[2][2]) {
+    double dx = mx_m - pose->x_m, dy = my_m - pose->y_m;
+    double q = dx * dx + dy * dy;
+    if (!(q > 1e-12)) {
+        return false;
+    }
+    double r = cs_sqrt(q);
+    *range_m = r;
+    *bearing_rad = cs_wrap_pi(cs_atan2(dy, dx) - pose->yaw_rad);
+    hm[0][0] = dx / r;
+    hm[0][1] = dy / r;
+    hm[1][0] = -dy / q;
+    hm[1][1] = dx / q;
+    hx[0][0] = -hm[0][0];
+    hx[0][1] = -hm[0][1];
+    hx[0][2] = 0.0;
+    hx[1][0] = -hm[1][0];
+    hx[1][1] = -hm[1][1];
+    hx[1][2] = -1.0;
+    return true;
+}
+
 /* The measurement noise R (2x2) for an observation at range_m. */
-void cs_obs_noise(const cs_params_t *p, double range_m, double r[2][2]);
+static inline void cs_obs_noise(const cs_params_t *p, double range_m, double r[2][2]) {
+    (void)range_m;
+    r[0][0] = p->obs_sigma_range_m * p->obs_sigma_range_m;
+    r[1][1] = p->obs_sigma_bearing_rad * p->obs_sigma_bearing_rad;
+    r[0][1] = r[1][0] = 0.0;
+}
+
 /* Mahalanobis^2 of innovation nu under S; false when S is not positive definite. Also returns
  * log det S. */
 bool cs_mahalanobis2(double s[2][2], const double nu[2], double *d2, double *log_det);
