@@ -379,8 +379,9 @@ cs_status_t cs_reloc_load(cs_slam_t *slam, const cs_known_map_t *map) {
  * stamp to the first odometry sample, at that sample's speed and yaw rate (a car that kept driving
  * through the restart), its window widened by what the gap may hide (the speed's change, bounded by
  * the acceleration or the top speed, and 5 % of the distance for the speed's error; the yaw rate's
- * change, bounded by the yaw acceleration or the top yaw rate). Then the widened window decides, as a load without a gap does: a given pose, the direct
- * search or the wider one. */
+ * change, bounded by the yaw acceleration or the top yaw rate). Then the widened window decides, as a
+ * load without a gap does: a given pose, the direct search or the wider one. A first sample at or
+ * before the hint's stamp (no gap, or a clock stepped back) leaves the hint as it is. */
 void cs_reloc_first_frame(cs_slam_t *slam) {
     cs_reloc_t *r = &slam->reloc;
     const cs_sync_t *sy = &slam->sync;
