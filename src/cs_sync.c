@@ -12,6 +12,8 @@ void cs_sync_init(cs_sync_t *sync) {
     sync->head = 0;
     sync->count = 0;
     sync->have_base = false;
+    sync->first_us = 0;
+    sync->first_speed_mps = sync->first_yaw_rate_radps = 0.0;
     sync->base_us = 0;
     cs_motion_identity(&sync->pending);
     sync->have_frame = false;
@@ -102,6 +104,9 @@ cs_status_t cs_sync_push(cs_sync_t *sync, const cs_odom_entry_t *e, bool *folded
     if (!sync->have_base) {
         sync->have_base = true;
         sync->base_us = e->stamp_us;
+        sync->first_us = e->stamp_us;
+        sync->first_speed_mps = e->speed_mps;
+        sync->first_yaw_rate_radps = e->yaw_rate_radps;
     }
     if (sync->count == CS_ODOM_RING_LEN) {
         /* Fold [base, second-oldest stamp] into pending, then drop the oldest. */
@@ -166,9 +171,4 @@ void cs_sync_peek_newest(const cs_sync_t *sync, cs_motion_t *out) {
     if (newest > sync->base_us) {
         integrate(sync, newest, out);
     }
-}
-
-void cs_sync_controls(const cs_sync_t *sync, cs_time_us_t t, double *speed_mps, double *yaw_rate_radps) {
-    double var_rate;
-    controls_at(sync, t, speed_mps, yaw_rate_radps, &var_rate);
 }

@@ -20,8 +20,5 @@ cs_status_t cs_sync_check_frame(const cs_sync_t *sync, const cs_params_t *p, cs_
 void cs_sync_advance(cs_sync_t *sync, cs_time_us_t t_us, cs_motion_t *out, bool *extrapolated);
 /* Motion from the last frame to the newest odometry stamp, without committing anything. */
 void cs_sync_peek_newest(const cs_sync_t *sync, cs_motion_t *out);
-/* The speed and the yaw rate at t, interpolated between the samples around it (the nearest end outside
- * them). The ring must hold a sample. */
-void cs_sync_controls(const cs_sync_t *sync, cs_time_us_t t, double *speed_mps, double *yaw_rate_radps);
 
 #endif

@@ -95,6 +95,11 @@ static void full_ring_folds_without_losing_distance(void) {
     /* A frame older than what the ring still holds is rejected, not mis-integrated. */
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, 50000), CS_E_STALE);
     CS_CHECK_EQ_INT(cs_sync_check_frame(&s, &p, t_end), CS_OK);
+    /* The first sample is kept however far the base moved: a resume's gap ends there (cs_reloc.c), and the
+     * first frame's motion starts there too. */
+    CS_CHECK(s.base_us > 0);
+    CS_CHECK_EQ_INT(s.first_us, 0);
+    CS_CHECK_NEAR(s.first_speed_mps, 2.0, 0.0);
     cs_motion_t m;
     cs_sync_advance(&s, t_end, &m, &extra);
     CS_CHECK_NEAR(m.dx_m, 2.0 * (double)t_end * 1e-6, 1e-9);

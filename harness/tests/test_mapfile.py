@@ -362,14 +362,15 @@ def test_power_cut_every_restart_resumes_and_no_cone_is_lost(power_cuts: dict) -
 # and CLOSING checkpoints (the map of an unclosed lap), as the lap-1 moment below: excess 3-26 m.
 # MEASURED (the hint moved on over the gap, cs_known_map_t.hint_stamp_us: the checkpoint's pose carried
 # at the first odometry sample's speed and yaw rate, the window widened by 12 m/s^2 and 3 rad/s^2 over
-# the gap instead of 30 m/s and 2 rad/s; two runs): 20 of 20 resumed, 0 cones lost, 20 localised, 14/20
-# resp. 10/20 within 0.3 m. Every LOCALISING checkpoint within (7/7, 6/6: straights too, the narrow window
-# leaves the rival one cone-spacing on outside), CLOSING 4/4 resp. 3/5; MAPPING 3/10 resp. 1/10: the
-# map of the lap so far holds 4-5 of the cones in view (the rest are ahead, unmapped), fewer than
-# reloc_direct_min_matches, so the pose is found only when the car returns to mapped ground (120-600 m
-# later) and meanwhile dead-reckons from the moved hint (0.4-0.6 m off at the restart, excess 0.6-11 m).
-@pytest.mark.xfail(strict=True, reason="every LOCALISING restart within 1 s and 0.3 m, but MAPPING checkpoints (a "
-                                       "partial map: 4-5 mapped cones in view) not: MEASURED 14/20 and 10/20 within "
+# the gap instead of 30 m/s and 2 rad/s, plus what the yaw rate's change moves the car across its path;
+# two runs): 20 of 20 resumed, 0 cones lost, 18 resp. 20 localised, 10/20 resp. 12/20 within 0.3 m.
+# LOCALISING 4/5 resp. 6/7 (one 0.9 s gap on a straight: its window, ~9 m, holds a rival one cone
+# spacing on), CLOSING 5/5 resp. 2/2; MAPPING 1/10 resp. 4/11: the map of the lap so far holds 4-5 of
+# the cones in view (the rest are ahead, unmapped), fewer than reloc_direct_min_matches, so the pose is
+# found only when the car returns to mapped ground (120-600 m later) and meanwhile dead-reckons from the
+# moved hint (0.4-0.6 m off at the restart, excess 0.6-16 m).
+@pytest.mark.xfail(strict=True, reason="most LOCALISING restarts within 1 s and 0.3 m, but MAPPING checkpoints (a "
+                                       "partial map: 4-5 mapped cones in view) not: MEASURED 10/20 and 12/20 within "
                                        "0.3 m (before 7/20, 5/20; see the comments above)")
 def test_power_cut_pose_recovered_within_a_second(power_cuts: dict) -> None:
     resumed = [r for r in power_cuts["rows"] if r.get("resumed")]

@@ -85,8 +85,10 @@ typedef struct {
     uint32_t head; /* index of the oldest entry */
     uint32_t count;
     bool have_base;
-    cs_time_us_t base_us; /* motion is integrated up to here ... */
-    cs_motion_t pending;  /* ... and this is the motion from the last frame to base_us */
+    cs_time_us_t first_us;                        /* the first sample ever: its stamp, speed and yaw rate (a */
+    double first_speed_mps, first_yaw_rate_radps; /* resume's gap ends there; folds do not move it) */
+    cs_time_us_t base_us;                         /* motion is integrated up to here ... */
+    cs_motion_t pending;                          /* ... and this is the motion from the last frame to base_us */
     bool have_frame;
     cs_time_us_t last_frame_us;
 } cs_sync_t;

@@ -36,7 +36,6 @@
 #include "cs_grid.h"
 #include "cs_math.h"
 #include "cs_motion.h"
-#include "cs_sync.h"
 
 #define CELL_M 0.5
 #define CELL_LIMIT 32000 /* cells from the map's centre: +-16 km */
@@ -61,6 +60,11 @@
 /* A resume's gap that widens a given pose's window by no more than this leaves the pose given. */
 #define GAP_GIVEN_M 0.1
 #define GAP_GIVEN_RAD 0.05
+#define GAP_UNKNOWN_S 1.0 /* the gap assumed when the first sample is not after the hint's stamp */
+
+static double min2(double a, double b) {
+    return a < b ? a : b;
+}
 
 static bool finite(double v) {
     return v == v && v - v == 0.0;
@@ -266,8 +270,10 @@ static void hint_estimate(cs_slam_t *slam) {
     m.dy_m = r->odo.y_m;
     m.dyaw_rad = r->odo.yaw_rad;
     slam->estimate.pose = cs_pose_apply(r->hint, &m);
-    double sp = r->hint_radius_m < 0.0 ? UNKNOWN_SIGMA_M : r->hint_radius_m;
-    double sy = r->hint_yaw_rad >= PI ? PI : r->hint_yaw_rad;
+    /* (a resume before its first frame: the gap, and so the window, is not known yet) */
+    bool gap_pending = r->hint_stamp_us != 0 && !r->have_first;
+    double sp = r->hint_radius_m < 0.0 || gap_pending ? UNKNOWN_SIGMA_M : r->hint_radius_m;
+    double sy = r->hint_yaw_rad >= PI || gap_pending ? PI : r->hint_yaw_rad;
     memset(slam->estimate.cov, 0, sizeof slam->estimate.cov);
     slam->estimate.cov[0][0] = slam->estimate.cov[1][1] = sp * sp;
     slam->estimate.cov[2][2] = sy * sy;
@@ -377,39 +383,38 @@ cs_status_t cs_reloc_load(cs_slam_t *slam, const cs_known_map_t *map) {
 
 /* The first frame of a resume after a gap (hint_stamp_us): the hint moved on over the gap, from its
  * stamp to the first odometry sample, at that sample's speed and yaw rate (a car that kept driving
- * through the restart), its window widened by what the gap may hide (the speed's change, bounded by
- * the acceleration or the top speed, and 5 % of the distance for the speed's error; the yaw rate's
- * change, bounded by the yaw acceleration or the top yaw rate). Then the widened window decides, as a
- * load without a gap does: a given pose, the direct search or the wider one. A first sample at or
- * before the hint's stamp (no gap, or a clock stepped back) leaves the hint as it is. */
+ * through the restart), its window widened by what the gap may hide: the speed's change (bounded by the
+ * acceleration or the top speed) and 5 % of the distance for the speed's error; the yaw rate's change
+ * (bounded by the yaw acceleration or the top yaw rate), on the heading and, through the distance driven
+ * meanwhile, across the path. Then the widened window decides, as a load without a gap does: a given
+ * pose, the direct search or the wider one. A first sample at or before the hint's stamp (a clock
+ * stepped back) leaves the hint where it is, with the window of a GAP_UNKNOWN_S gap. */
 void cs_reloc_first_frame(cs_slam_t *slam) {
     cs_reloc_t *r = &slam->reloc;
     const cs_sync_t *sy = &slam->sync;
-    if (r->have_first || r->hint_stamp_us == 0 || r->phase == CS_RELOC_OFF) {
+    if (r->have_first || r->hint_stamp_us == 0 || r->phase == CS_RELOC_OFF || !sy->have_base) {
         return;
     }
-    double dt = sy->have_base && sy->base_us > r->hint_stamp_us ? (double)(sy->base_us - r->hint_stamp_us) * 1e-6 : 0.0;
+    double dt = (double)(sy->first_us - r->hint_stamp_us) * 1e-6;
+    double v = sy->first_speed_mps, gap = dt > 0.0 ? dt : GAP_UNKNOWN_S;
     if (dt > 0.0) {
-        double v, rate;
-        cs_sync_controls(sy, sy->base_us, &v, &rate);
         cs_motion_t m;
-        cs_motion_arc(v, rate, dt, &m);
+        cs_motion_arc(v, sy->first_yaw_rate_radps, dt, &m);
         r->hint = cs_pose_apply(r->hint, &m);
-        double by_accel = 0.5 * r->hint_max_accel_mps2 * dt * dt, by_speed = r->hint_max_speed_mps * dt;
-        double grow = (by_accel < by_speed ? by_accel : by_speed) + 0.05 * fabs(v * dt);
-        double yaw_by_accel = 0.5 * r->hint_max_yaw_accel_radps2 * dt * dt,
-               yaw_by_rate = r->hint_max_yaw_rate_radps * dt;
-        double grow_yaw = yaw_by_accel < yaw_by_rate ? yaw_by_accel : yaw_by_rate;
-        bool given_pose = r->hint_radius_m == 0.0 && r->hint_yaw_rad == 0.0;
-        if (!given_pose || grow > GAP_GIVEN_M || grow_yaw > GAP_GIVEN_RAD) {
-            /* (a gap within a sample or two of a given pose leaves it given) */
-            r->hint_radius_m += r->hint_radius_m >= 0.0 ? grow : 0.0;
-            r->hint_yaw_rad += grow_yaw;
-            r->hint_yaw_rad = r->hint_yaw_rad < PI ? r->hint_yaw_rad : PI;
-        }
-        r->hint_gap_s = dt;
-        slam->be.status.reloc_gap_s = dt;
     }
+    double grow_yaw = min2(0.5 * r->hint_max_yaw_accel_radps2 * gap * gap, r->hint_max_yaw_rate_radps * gap);
+    double across = fabs(v) * min2(r->hint_max_yaw_accel_radps2 * gap * gap * gap / 6.0,
+                                   0.5 * r->hint_max_yaw_rate_radps * gap * gap);
+    double grow = min2(0.5 * r->hint_max_accel_mps2 * gap * gap, r->hint_max_speed_mps * gap) + 0.05 * fabs(v * gap) +
+                  across;
+    bool given_pose = r->hint_radius_m == 0.0 && r->hint_yaw_rad == 0.0;
+    if (dt <= 0.0 || !given_pose || grow > GAP_GIVEN_M || grow_yaw > GAP_GIVEN_RAD) {
+        /* (a gap within a sample or two of a given pose leaves it given) */
+        r->hint_radius_m += r->hint_radius_m >= 0.0 ? grow : 0.0;
+        r->hint_yaw_rad = min2(r->hint_yaw_rad + grow_yaw, PI);
+    }
+    r->hint_gap_s = dt;
+    slam->be.status.reloc_gap_s = dt;
     set_direct(slam);
     if (r->hint_radius_m == 0.0 && r->hint_yaw_rad == 0.0) {
         cs_pose_estimate_t est;
