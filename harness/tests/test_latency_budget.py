@@ -9,6 +9,7 @@ that on a quiet host. Logs: the replays are left in pytest's tmp_path (printed o
 from __future__ import annotations
 
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -61,3 +62,36 @@ def test_budget_fails_when_the_run_does_not_close(closed_lap_run: Path, build_di
     assert lb.main(["--runs", "autocross", "--out", str(tmp_path), "--config", str(cfg)]) == 1
     text = capsys.readouterr().out
     assert "autocross/fastslam2: the back-end did not close the lap (closures_accepted 0, adoptions 0" in text, text
+
+
+def _stats(max_us: float) -> dict:
+    """stats.json as figures() reads it, with this worst case (the closure's figures fixed)."""
+    return {"latency_us": {"count": 100, "median": 300.0, "p99": 900.0, "max": max_us},
+            "closing_latency_us": {"count": 5, "max": 1500.0}, "solve_latency_us": {"count": 9, "max": 1800.0},
+            "backend": {"closures_accepted": 1, "adoptions": 1, "mode": "LOCALISING"}}
+
+
+def test_a_preempted_frame_is_replayed_and_a_real_overrun_fails(tmp_path: Path) -> None:
+    """Over the budget: replayed (up to ATTEMPTS), judged by the best attempt, every attempt reported. A
+    spike in one attempt passes on the next; an overrun in every attempt (the same deterministic work
+    each time) stays over; within the budget at once: one replay only."""
+    def replay_with(maxima: list[float]) -> tuple[list[int], Callable[[int], tuple[Path, dict]]]:
+        calls: list[int] = []
+
+        def replay(k: int) -> tuple[Path, dict]:
+            calls.append(k)
+            return tmp_path, _stats(maxima[k])
+        return calls, replay
+
+    calls, replay = replay_with([6024.3, 2820.1, 9999.0])
+    f = lb.best_attempt("gen_1000", "fastslam2", replay, 5000.0)
+    assert calls == [0, 1] and f.max_us == 2820.1 and f.attempts_max_us == (6024.3, 2820.1), f
+    calls, replay = replay_with([7000.0, 6500.0, 6800.0])
+    f = lb.best_attempt("gen_1000", "fastslam2", replay, 5000.0)
+    assert calls == [0, 1, 2] and f.max_us == 6500.0 and f.max_us > 5000.0, f
+    calls, replay = replay_with([3000.0, 1.0, 1.0])
+    f = lb.best_attempt("gen_1000", "fastslam2", replay, 5000.0)
+    assert calls == [0] and f.attempts_max_us == (3000.0,), f
+    calls, replay = replay_with([7000.0, 1.0, 1.0])
+    f = lb.best_attempt("gen_1000", "fastslam2", replay, None)  # no budget: one replay, as measured
+    assert calls == [0] and f.max_us == 7000.0, f
