@@ -464,10 +464,6 @@ static void start_from_resume(const args_t *a, ctx_t *ctx, persist_info_t *pi, r
     }
     s->have_known = true;
     s->hint = known->have_pose ? known->pose : s->start;
-    if (!known->have_pose) {
-        s->rules.hint_radius_m = -1.0; /* no pose: anywhere, any heading */
-        s->rules.hint_yaw_rad = 4.0;
-    }
     s->keep_mapping = known->mode != CS_MODE_LOCALISING;
     s->resume = true;
     /* What the checkpoint holds is done: the inputs after its stamp (and the restart's gap) follow. */

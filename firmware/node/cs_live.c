@@ -681,10 +681,6 @@ static int live_start_map(live_t *L, const cs_node_config_t *cfg, cs_known_map_t
                         path, age_s, cfg->resume_max_age_s);
             } else {
                 cs_pose_t hint = known->have_pose ? known->pose : *start;
-                if (!known->have_pose) {
-                    rules.hint_radius_m = -1.0; /* no pose: anywhere, any heading */
-                    rules.hint_yaw_rad = 4.0;
-                }
                 *km = cs_resume_known_map(known, hint, &rules, known->mode != CS_MODE_LOCALISING, true);
                 *start = hint;
                 L->start = "resume";

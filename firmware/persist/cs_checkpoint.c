@@ -227,6 +227,10 @@ cs_known_map_t cs_resume_known_map(const cs_mapfile_t *m, cs_pose_t hint, const 
     const double pi = 3.14159265358979323846;
     double radius = rules->hint_radius_m < 0.0 ? -1.0 : rules->hint_radius_m;
     double yaw = rules->hint_yaw_rad < pi ? rules->hint_yaw_rad : pi;
+    if (resume && !m->have_pose) {
+        radius = -1.0; /* a checkpoint without a pose: anywhere, any heading */
+        yaw = pi;
+    }
     cs_known_map_t k = cs_mapfile_known_map(m, hint, radius, yaw, keep_mapping);
     if (resume && m->have_pose && m->stamp_us > 0) {
         k.hint_stamp_us = m->stamp_us;

@@ -108,7 +108,7 @@ typedef struct {
 
 /* The known map over m's cones (pointers into m) for a car at hint. resume: the hint held at the file's
  * stamp and the car drove on (a restart's gap, judged by the core); a file without a pose has no gap
- * (the hint is the caller's). Not a resume (a start map): the hint holds at the first odometry sample. */
+ * and is searched anywhere, at any heading (the hint is the caller's). Not a resume (a start map): the hint holds at the first odometry sample. */
 cs_known_map_t cs_resume_known_map(const cs_mapfile_t *m, cs_pose_t hint, const cs_resume_rules_t *rules,
                                    bool keep_mapping, bool resume);
 

@@ -449,7 +449,6 @@ typedef struct {
     bool direct;                /* the hint is informative (params.reloc_direct_*): the direct search */
     cs_time_us_t hint_stamp_us; /* the gap's start (cs_known_map_t), 0: none; moved on at the first frame */
     double hint_max_speed_mps, hint_max_accel_mps2, hint_max_yaw_rate_radps, hint_max_yaw_accel_radps2;
-    double hint_gap_s; /* the gap the hint was moved over (reported) */
     uint32_t n_known;
     cs_map_lm_t known[CS_MAX_LANDMARKS];      /* the known map as the filter holds it (slot, generation) */
     uint32_t known_of_slot[CS_MAX_LANDMARKS]; /* filter slot -> known cone (CS_SLOT_NONE) */

@@ -286,6 +286,14 @@ static void set_direct(cs_slam_t *slam) {
                 r->hint_yaw_rad <= slam->params.reloc_direct_yaw_rad;
 }
 
+/* The filter on the known map at the hint, certain. */
+static void adopt_at_hint(cs_slam_t *slam) {
+    cs_pose_estimate_t est;
+    memset(&est, 0, sizeof est);
+    est.pose = slam->reloc.hint;
+    adopt(slam, &est);
+}
+
 /* The pose is the hint: no search, the filter localises from this frame on. */
 static void given(cs_slam_t *slam) {
     slam->reloc.phase = CS_RELOC_OFF;
@@ -308,7 +316,6 @@ static void set_hint(cs_slam_t *slam, const cs_known_map_t *map) {
     r->hint_max_accel_mps2 = map->hint_max_accel_mps2;
     r->hint_max_yaw_rate_radps = map->hint_max_yaw_rate_radps;
     r->hint_max_yaw_accel_radps2 = map->hint_max_yaw_accel_radps2;
-    r->hint_gap_s = 0.0;
     set_direct(slam);
 }
 
@@ -358,11 +365,7 @@ cs_status_t cs_reloc_load(cs_slam_t *slam, const cs_known_map_t *map) {
         /* Localisation only: no detection founds a cone (both filters found only within this range). */
         slam->params.obs_found_max_range_m = 0.0;
     }
-    /* The filter holds the map from now on, at the hint (all particles there). */
-    cs_pose_estimate_t est;
-    memset(&est, 0, sizeof est);
-    est.pose = r->hint;
-    adopt(slam, &est);
+    adopt_at_hint(slam); /* the filter holds the map from now on, at the hint (all particles there) */
     r->loaded = true;
     /* The back-end: no record, no closure against a map it did not record, no re-solve. */
     cs_be_t *be = &slam->be;
@@ -413,14 +416,10 @@ void cs_reloc_first_frame(cs_slam_t *slam) {
         r->hint_radius_m += r->hint_radius_m >= 0.0 ? grow : 0.0;
         r->hint_yaw_rad = min2(r->hint_yaw_rad + grow_yaw, PI);
     }
-    r->hint_gap_s = dt;
     slam->be.status.reloc_gap_s = dt;
     set_direct(slam);
     if (r->hint_radius_m == 0.0 && r->hint_yaw_rad == 0.0) {
-        cs_pose_estimate_t est;
-        memset(&est, 0, sizeof est);
-        est.pose = r->hint;
-        adopt(slam, &est);
+        adopt_at_hint(slam); /* the moved hint */
         given(slam);
     } else {
         hint_estimate(slam);
